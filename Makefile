@@ -1,0 +1,44 @@
+# trajkit: make setup | make demo | make test | make sdd-parquet SDD_ROOT=... | make bench
+SHELL := /bin/bash
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+TRAJKIT_DATA ?= $(if $(wildcard ../shared/data),../shared/data,)
+SDD_ROOT ?= $(if $(TRAJKIT_DATA),$(TRAJKIT_DATA)/sdd,)
+OUT ?= out
+
+.PHONY: setup demo test lint sdd-parquet bench clean
+
+$(BIN)/.installed: pyproject.toml
+	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then \
+	  echo "setup: libusb-1.0 (needed by open3d) is missing; installing it with apt-get"; \
+	  (apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || (apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null)) \
+	  || echo "setup: could not install libusb-1.0-0; install it by hand (open3d needs it)"; \
+	fi
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $@
+
+setup: $(BIN)/.installed
+
+demo: setup
+	$(BIN)/trajkit demo --out $(OUT)/demo
+
+test: setup
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check .
+
+sdd-parquet: setup
+	@test -n "$(SDD_ROOT)" || { echo "set SDD_ROOT=/path/to/sdd (the folder holding H_SDD.txt)"; exit 2; }
+	$(BIN)/trajkit run pipelines/sdd.toml --sdd-root $(SDD_ROOT) --out $(OUT)/sdd $(SDD_ARGS)
+
+bench: setup
+	$(BIN)/python bench/sdd_pipeline.py
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,27 @@
+"""Shared fixtures: the real-data folder (skipped cleanly when absent) and small generated tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from trajkit.settings import data_root
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The real datasets folder ($TRAJKIT_DATA or ../shared/data); skips the test when absent."""
+    root = data_root()
+    if root is None:
+        pytest.skip("real data not available: set TRAJKIT_DATA or place it at ../shared/data")
+    return root
+
+
+@pytest.fixture(scope="session")
+def sdd_root(shared_data: Path) -> Path:
+    """The shared SDD folder (holding H_SDD.txt); skips when absent."""
+    p = shared_data / "sdd"
+    if not (p / "H_SDD.txt").is_file():
+        pytest.skip(f"no SDD data at {p}")
+    return p
