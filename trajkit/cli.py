@@ -1,4 +1,4 @@
-"""The `trajkit` command: pipelines, the model zoo, benchmarks. A user's mistake is one clear line, never a traceback."""
+"""The `trajkit` command: pipelines, the model zoo, benchmarks. A user's mistake is one clear line, no traceback."""
 
 from __future__ import annotations
 
