@@ -1,0 +1,107 @@
+"""Grouped (per-type) layers for graph models: many small weight sets applied to type-sorted rows in one call.
+
+ResponseRNN shares parameters by agent type and ordered type pair, so one time step applies up to |K|^2 different
+LSTM cells. Rows (edges or nodes) are sorted by group once per forward pass; `grouped_matmul` then multiplies each
+group's contiguous row block by that group's weight in a single `torch._grouped_mm` call (empty groups cost
+nothing). `impl="loop"` runs one matmul per present group instead: the slower layout, kept for the before/after
+benchmark and as the fallback where `torch._grouped_mm` is missing or does not apply (CUDA float32).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+HAS_GROUPED_MM = hasattr(torch, "_grouped_mm")
+
+
+@dataclass
+class Groups:
+    """Rows sorted by group: `offs` [G] int32 cumulative row ends (for torch._grouped_mm), `group` [R] long per row,
+    and `bounds`, the (group, start, end) of every non-empty group (for the per-group loop)."""
+
+    group: torch.Tensor
+    offs: torch.Tensor
+    bounds: list[tuple[int, int, int]]
+
+    @classmethod
+    def from_sorted(cls, group: torch.Tensor, n_groups: int) -> Groups:
+        """Groups of rows whose group ids `group` [R] are already sorted ascending."""
+        counts = torch.bincount(group, minlength=n_groups)
+        ends = torch.cumsum(counts, 0)
+        c, e = counts.tolist(), ends.tolist()
+        bounds = [(g, e[g] - c[g], e[g]) for g in range(n_groups) if c[g] > 0]
+        return cls(group=group, offs=ends.to(torch.int32), bounds=bounds)
+
+    @property
+    def rows(self) -> int:
+        """Number of rows R."""
+        return int(self.group.shape[0])
+
+
+def grouped_matmul(x: torch.Tensor, w: torch.Tensor, groups: Groups, impl: str = "grouped") -> torch.Tensor:
+    """x [R, I] (rows sorted by group) times each row's group weight w [G, I, O] -> [R, O]."""
+    if groups.rows == 0:
+        return x.new_zeros(0, w.shape[-1])
+    if impl == "grouped" and HAS_GROUPED_MM and x.dtype == torch.float32 and x.device.type == "cpu":
+        return torch._grouped_mm(x, w, offs=groups.offs)
+    return torch.cat([x[a:b] @ w[g] for g, a, b in groups.bounds])
+
+
+def uniform_(t: torch.Tensor, fan_in: int) -> torch.Tensor:
+    """In-place U(-1/sqrt(fan_in), 1/sqrt(fan_in)), the initialisation of torch's Linear and LSTM layers."""
+    bound = 1.0 / math.sqrt(fan_in)
+    with torch.no_grad():
+        return t.uniform_(-bound, bound)
+
+
+class GroupedLinear(torch.nn.Module):
+    """G independent affine maps I -> O, stored stacked: weight [G, I, O], bias [G, O]."""
+
+    def __init__(self, n_groups: int, d_in: int, d_out: int):
+        super().__init__()
+        self.weight = torch.nn.Parameter(uniform_(torch.empty(n_groups, d_in, d_out), d_in))
+        self.bias = torch.nn.Parameter(uniform_(torch.empty(n_groups, d_out), d_in))
+
+    def forward(self, x: torch.Tensor, groups: Groups, impl: str = "grouped") -> torch.Tensor:
+        """x [R, I] sorted by group -> [R, O]."""
+        return grouped_matmul(x, self.weight, groups, impl) + self.bias[groups.group]
+
+    def tiny(self, x: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+        """The same map for a small input width (I = 2): per-row gathered weights, any row order."""
+        w = self.weight[group]  # [R, I, O]
+        out = self.bias[group]
+        for i in range(x.shape[-1]):
+            out = torch.addcmul(out, x[..., i : i + 1], w[:, i])
+        return out
+
+
+class GroupedLSTMCell(torch.nn.Module):
+    """G independent LSTM cells (gate order i, f, o, g), weights stacked per group: w_ih [G, I, 4H], w_hh [G, H, 4H]."""
+
+    def __init__(self, n_groups: int, d_in: int, hidden: int):
+        super().__init__()
+        self.hidden = hidden
+        self.w_ih = torch.nn.Parameter(uniform_(torch.empty(n_groups, d_in, 4 * hidden), hidden))
+        self.w_hh = torch.nn.Parameter(uniform_(torch.empty(n_groups, hidden, 4 * hidden), hidden))
+        self.bias = torch.nn.Parameter(uniform_(torch.empty(n_groups, 4 * hidden), hidden))
+
+    def input_gates(self, x: torch.Tensor, groups: Groups, impl: str = "grouped") -> torch.Tensor:
+        """The input part of the gates, x W_ih + b, for rows sorted by group: [R, 4H]."""
+        return grouped_matmul(x, self.w_ih, groups, impl) + self.bias[groups.group]
+
+    def step(self, gi: torch.Tensor, h: torch.Tensor, c: torch.Tensor, groups: Groups, impl: str = "grouped"
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step from precomputed input gates `gi` [R, 4H] and state (h, c) [R, H]."""
+        return lstm_pointwise(gi + grouped_matmul(h, self.w_hh, groups, impl), c, self.hidden)
+
+
+def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g)."""
+    sig = torch.sigmoid(gates[:, : 3 * hidden])
+    g = torch.tanh(gates[:, 3 * hidden :])
+    c_new = torch.addcmul(sig[:, hidden : 2 * hidden] * c, sig[:, :hidden], g)
+    h_new = sig[:, 2 * hidden :] * torch.tanh(c_new)
+    return h_new, c_new
