@@ -100,3 +100,22 @@ class Prediction:
     def rho(self) -> torch.Tensor:
         """[B, N, pred_len] correlation coefficients."""
         return self.params[..., 4]
+
+
+def gaussian_samples(params: torch.Tensor, k: int, generator: torch.Generator | None = None,
+                     time_correlated: bool = False) -> torch.Tensor:
+    """Draw k samples [k, *params.shape[:-1], 2] from per-step bivariate Gaussians `params` (..., 5).
+
+    Independent across steps by default; `time_correlated` uses one standard-normal draw per trajectory for all
+    steps (each sample then sits at the same Mahalanobis offset at every step: smooth paths, exact marginals).
+    """
+    mu, sig, rho = params[..., :2], params[..., 2:4], params[..., 4]
+    shape = (k, *params.shape[:-1], 2)
+    if time_correlated:
+        z = torch.randn((k, *params.shape[:-2], 1, 2), generator=generator, dtype=params.dtype).expand(shape)
+    else:
+        z = torch.randn(shape, generator=generator, dtype=params.dtype)
+    z = z.to(params.device)
+    x = mu[..., 0] + sig[..., 0] * z[..., 0]
+    y = mu[..., 1] + sig[..., 1] * (rho * z[..., 0] + torch.sqrt(torch.clamp(1 - rho**2, min=0.0)) * z[..., 1])
+    return torch.stack([x, y], dim=-1)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
 
-from trajkit.batch import Batch, Prediction
+from trajkit.batch import Batch, Prediction, gaussian_samples
+from trajkit.errors import TrajkitError
 
 
 class TrajectoryModel(ABC):
@@ -49,3 +51,163 @@ class TrajectoryModel(ABC):
     @abstractmethod
     def load(cls, directory: str | Path) -> TrajectoryModel:
         """Read a model written by `save`, refusing one of another model or config."""
+
+
+MODEL_FILE = "model.json"
+WEIGHTS_FILE = "weights.pt"
+
+
+def write_model_meta(directory: str | Path, meta: dict[str, Any]) -> Path:
+    """Write a model's identity (name, config, horizon, statistics) as `model.json` in `directory`, atomically."""
+    from trajkit.io import ensure_writable_dir, write_text_atomic
+
+    d = ensure_writable_dir(directory)
+    return write_text_atomic(d / MODEL_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+
+
+def read_model_meta(directory: str | Path, expect_name: str | None = None) -> dict[str, Any]:
+    """Read `model.json` from `directory`; refuse a missing/corrupt one or one of a model other than `expect_name`."""
+    path = Path(directory) / MODEL_FILE
+    if not path.is_file():
+        raise TrajkitError(f"{directory}: no {MODEL_FILE}: not a trained trajkit model folder")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise TrajkitError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or "name" not in meta:
+        raise TrajkitError(f"{path}: has no model name")
+    if expect_name is not None and meta["name"] != expect_name:
+        raise TrajkitError(f"{path}: holds a {meta['name']!r} model, not {expect_name!r}")
+    return meta
+
+
+def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | None) -> dict[str, Any]:
+    """Defaults updated by `config`; an unknown key is an error naming the model and its known keys."""
+    config = dict(config or {})
+    unknown = sorted(set(config) - set(defaults))
+    if unknown:
+        raise TrajkitError(f"model {name!r}: unknown config key(s) {unknown}; known: {', '.join(sorted(defaults))}")
+    return {**defaults, **config}
+
+
+class TorchTrajectoryModel(TrajectoryModel):
+    """A TrajectoryModel whose parameters live in one torch nn.Module; fit/sample/save/load are generic here.
+
+    A subclass sets `name`/`display_name` (via zoo.register), `default_config`, and implements `build()` (the
+    nn.Module from `self.config`), `loss(batch)` (a scalar training loss, may use the future of targets) and
+    `predict(batch, robot_future)`. It may override `prepare(train)` to fit statistics from the training windows
+    (keep them in `self.extra`, JSON-able, so they are saved) and `sample` (default: draws from predict's
+    Gaussians). Standardisation statistics of the table (`self.stats`, metres) are set by `fit` and saved.
+    """
+
+    default_config: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, config: dict[str, Any] | None = None):
+        super().__init__(check_config(getattr(self, "name", type(self).__name__), self.default_config, config))
+        self.stats: dict[str, list[float]] = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
+        self.horizon: dict[str, int] = {}
+        self.extra: dict[str, Any] = {}
+        self.data_hash: str = ""
+        self.history: list[dict[str, Any]] = []
+        self.device = torch.device("cpu")
+        self.net: torch.nn.Module = self.build()
+
+    # --- what a subclass provides ---
+    @abstractmethod
+    def build(self) -> torch.nn.Module:
+        """The network, built from `self.config`."""
+
+    @abstractmethod
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """Scalar training loss on `batch` (on self.device); lower is better; also used for validation."""
+
+    def prepare(self, train: Any) -> None:
+        """Fit model-specific statistics on the training windows before training (default: none)."""
+
+    # --- generic machinery ---
+    @property
+    def mean_t(self) -> torch.Tensor:
+        """Standardisation mean [2] as a float32 tensor on the model's device."""
+        return torch.tensor(self.stats["mean"], dtype=torch.float32, device=self.device)
+
+    @property
+    def std_t(self) -> torch.Tensor:
+        """Standardisation std [2] as a float32 tensor on the model's device."""
+        return torch.tensor(self.stats["std"], dtype=torch.float32, device=self.device)
+
+    def to(self, device: str | torch.device) -> TorchTrajectoryModel:
+        """Move the network to `device` ("cpu", "cuda"); refuse cuda when absent."""
+        device = torch.device(device)
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise TrajkitError("--device cuda asked for, but no CUDA device is available")
+        self.device = device
+        self.net.to(device)
+        return self
+
+    def set_data(self, train: Any) -> None:
+        """Take the standardisation statistics, horizon and data hash from a WindowSet."""
+        self.stats = train.stats
+        self.horizon = {"obs_len": train.spec.obs_len, "pred_len": train.spec.pred_len}
+        self.data_hash = train.data_hash
+
+    def fit(self, train: Any, val: Any, config: Any = None) -> list[dict[str, Any]]:
+        """Train on `train` (a WindowSet), early-stopping on `val`, with trajkit.training; return the history."""
+        from trajkit.training import TrainConfig, train_model
+
+        cfg = config if isinstance(config, TrainConfig) else TrainConfig(**(config or {}))
+        self.set_data(train)
+        torch.manual_seed(cfg.seed)
+        self.net = self.build()
+        self.to(cfg.device)
+        self.prepare(train)
+        self.history = train_model(self, train, val, cfg)
+        return self.history
+
+    def sample(
+        self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
+    ) -> torch.Tensor:
+        """k draws per agent from the per-step Gaussians of `predict` (independent across steps)."""
+        pred = self.predict(batch, robot_future)
+        g = torch.Generator().manual_seed(seed)
+        return gaussian_samples(pred.params.cpu(), k, g).to(pred.params.device)
+
+    def identity(self) -> dict[str, Any]:
+        """What makes a trained model what it is: name, config, horizon (compared on load and resume)."""
+        return {"name": self.name, "config": self.config, "horizon": self.horizon}
+
+    def save(self, directory: str | Path) -> Path:
+        """Write weights (weights.pt) and model.json (name, config, horizon, stats, extra, data hash, history)."""
+        from trajkit.io import atomic_path, ensure_writable_dir
+
+        d = ensure_writable_dir(directory)
+        with atomic_path(d / WEIGHTS_FILE) as tmp:
+            torch.save({k: v.detach().cpu() for k, v in self.net.state_dict().items()}, tmp)
+        write_model_meta(d, {**self.identity(), "stats": self.stats, "extra": self.extra,
+                             "data_hash": self.data_hash, "history": self.history})
+        return d
+
+    @classmethod
+    def load(cls, directory: str | Path) -> TorchTrajectoryModel:
+        """Read a model written by `save`; refuse one of another model, or weights that do not fit the config."""
+        meta = read_model_meta(directory, expect_name=cls.name)
+        model = cls(meta.get("config"))
+        model.horizon = {k: int(v) for k, v in meta.get("horizon", {}).items()}
+        model.stats = meta["stats"]
+        model.extra = meta.get("extra", {})
+        model.data_hash = meta.get("data_hash", "")
+        model.history = meta.get("history", [])
+        path = Path(directory) / WEIGHTS_FILE
+        if not path.is_file():
+            raise TrajkitError(f"{directory}: no {WEIGHTS_FILE}")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        model.load_state(state, str(path))
+        return model
+
+    def load_state(self, state: dict[str, torch.Tensor], source: str) -> None:
+        """Load network weights; a checkpoint of another config is an error naming `source`."""
+        try:
+            self.net.load_state_dict(state)
+        except RuntimeError as e:
+            first = str(e).strip().splitlines()[0]
+            raise TrajkitError(f"{source}: weights do not fit model {self.name!r} with config {self.config} "
+                               f"({first})") from None
