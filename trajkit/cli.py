@@ -33,3 +33,79 @@ def main() -> None:
 
 
 # --- pipelines --------------------------------------------------------------------------------------------------
+
+
+# --- model zoo: train, evaluate, bench ---------------------------------------------------------------------------
+
+
+@main.command("train")
+@click.option("--model", "model_name", required=True, help="Registered model name (see `trajkit models`).")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--obs", "obs_len", type=int, default=12, show_default=True, help="Observed steps (15 Hz).")
+@click.option("--pred", "pred_len", type=int, default=8, show_default=True, help="Predicted steps (15 Hz).")
+@click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for the model, checkpoint, log.")
+@click.option("--config", "config_path", type=click.Path(path_type=str), default=None,
+              help="Zoo config TOML (default zoo/<model>.toml).")
+@click.option("--epochs", type=int, default=None, help="Override [train] epochs.")
+@click.option("--batch-size", type=int, default=None, help="Override [train] batch_size.")
+@click.option("--max-train-windows", type=int, default=None, help="Train on at most this many windows (seeded).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option("--resume", is_flag=True, help="Continue from --out/checkpoint.pt.")
+def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str, config_path: str | None,
+              epochs: int | None, batch_size: int | None, max_train_windows: int | None, seed: int, device: str,
+              resume: bool) -> None:
+    """Train a zoo model on the non-test folds of a table folder and save it to --out."""
+    from trajkit.training import train_named
+
+    summary = train_named(model_name, data, obs_len, pred_len, out, config_path=config_path, epochs=epochs,
+                          batch_size=batch_size, max_train_windows=max_train_windows, seed=seed, device=device,
+                          resume=resume)
+    click.echo(summary)
+
+
+@main.command("evaluate")
+@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder written by `trajkit train`.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
+@click.option("--k", type=int, default=20, show_default=True, help="Samples for best-of-k minADE/minFDE.")
+@click.option("--max-windows", type=int, default=None, help="Evaluate at most this many windows (seeded).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the train/val split and samples.")
+@click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
+def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
+                 out: str | None) -> None:
+    """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE by dataset, agent type and close range)."""
+    from trajkit.evaluation import evaluate_named
+
+    click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out), nl=False)
+
+
+@main.command("bench")
+@click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--horizons", default="8,12,20", show_default=True, help="Prediction horizons (steps).")
+@click.option("--quick", is_flag=True, help="Small preset CI can afford (seconds per model); still trains for real.")
+@click.option("--out", default="out/bench", show_default=True, type=click.Path(path_type=str))
+@click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+def bench_cmd(models_spec: str, data: str, horizons: str, quick: bool, out: str, cache: str | None, seed: int,
+              device: str) -> None:
+    """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
+    from trajkit.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
+
+    cfg = BenchConfig(data=data, models=parse_models(models_spec), horizons=parse_horizons(horizons), quick=quick,
+                      out=out, cache=cache, seed=seed, device=device)
+    report = run_bench(cfg)
+    click.echo(report["markdown"])
+    click.echo(timings_markdown(report["timings"]))
+    click.echo(f"written: {out}/table1.md, table1.csv, table1.json")
+
+
+@main.command("models")
+def models_cmd() -> None:
+    """List the registered zoo models."""
+    from trajkit import zoo
+
+    for n in zoo.names():
+        click.echo(f"{n}\t{zoo.get(n).display_name}")

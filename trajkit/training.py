@@ -149,3 +149,52 @@ def read_log(out_dir: str | Path) -> list[dict[str, Any]]:
     """The epochs recorded in `out_dir/train_log.jsonl`."""
     path = Path(out_dir) / LOG_FILE
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def train_config_for(name: str, sections: dict[str, dict[str, Any]], quick: bool = False,
+                     **overrides: Any) -> TrainConfig:
+    """The TrainConfig of model `name` from its zoo config sections: [train], then [quick] when `quick`, then
+    `overrides` (those that are not None)."""
+    d = dict(sections.get("train", {}))
+    if quick:
+        d.update(QUICK_TRAIN)
+        d.update(sections.get("quick", {}))
+    d.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig.from_dict(d, source=f"zoo config of {name!r}")
+
+
+QUICK_TRAIN: dict[str, Any] = {"epochs": 2, "max_train_windows": 1024, "max_val_windows": 256, "patience": 2}
+"""The bench --quick preset (small, still real training); a model's zoo config [quick] section overrides it."""
+
+
+def train_named(name: str, data: str | Path, obs_len: int, pred_len: int, out: str | Path,
+                config_path: str | Path | None = None, seed: int = 0, device: str = "cpu", resume: bool = False,
+                **overrides: Any) -> str:
+    """`trajkit train`: windows from `data`, split, fit model `name` with its zoo config, save to `out`.
+
+    Returns a short human-readable summary."""
+    from trajkit import zoo
+    from trajkit.windows import WindowSpec, load_windows, split_windows
+
+    cls = zoo.get(name)
+    sections = zoo.load_config(name, config_path)
+    out = ensure_writable_dir(out)
+    cfg = train_config_for(name, sections, seed=seed, device=device, out_dir=str(out), resume=resume, **overrides)
+    ws = load_windows(data, WindowSpec(obs_len, pred_len))
+    splits = split_windows(ws, seed=seed)
+    if len(splits.train) == 0:
+        raise TrajkitError(f"{data}: no training windows outside the test fold for {obs_len}+{pred_len} steps")
+    model = cls(sections["model"])
+    t0 = time.perf_counter()
+    history = model.fit(splits.train, splits.val, cfg)
+    fit_s = time.perf_counter() - t0
+    model.save(out)
+    best = min((h for h in history if "val_loss" in h), key=lambda h: h["val_loss"], default=None)
+    lines = [f"{name}: {len(splits.train)} train / {len(splits.val)} val / {len(splits.test)} test windows "
+             f"({obs_len}+{pred_len} steps); fitted in {fit_s:.1f} s"]
+    if best is not None:
+        wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
+        lines.append(f"best epoch {best['epoch']} of {len(history)}: val loss {best['val_loss']:.4f}; "
+                     f"{sum(wps) / max(len(wps), 1):.0f} training windows/s")
+    lines.append(f"saved to {out}")
+    return "\n".join(lines)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Callable
-from typing import TypeVar
+from pathlib import Path
+from typing import Any, TypeVar
 
 from trajkit.errors import TrajkitError
 from trajkit.models.base import TrajectoryModel
@@ -50,3 +52,40 @@ def get(name: str) -> type[TrajectoryModel]:
         return _REGISTRY[name]
     except KeyError:
         raise TrajkitError(f"unknown model {name!r}; known: {', '.join(_REGISTRY) or '(none)'}") from None
+
+
+ZOO_DIR = Path(__file__).resolve().parent.parent / "zoo"
+"""The top-level zoo/ folder: one `<name>.toml` config (and `<name>.md` model card) per registered model."""
+CONFIG_SECTIONS = ("model", "train", "quick")
+
+
+def config_path(name: str) -> Path:
+    """Path of the zoo config of model `name` (zoo/<name>.toml)."""
+    return ZOO_DIR / f"{name}.toml"
+
+
+def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
+    --quick overrides of [train]), read from `path` or zoo/<name>.toml; empty sections when there is no file."""
+    get(name)
+    p = Path(path) if path is not None else config_path(name)
+    if path is not None and not p.is_file():
+        raise TrajkitError(f"{p}: no such config file")
+    if not p.is_file():
+        return {s: {} for s in CONFIG_SECTIONS}
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise TrajkitError(f"{p}: not valid TOML ({e})") from None
+    unknown = sorted(set(raw) - set(CONFIG_SECTIONS))
+    if unknown:
+        raise TrajkitError(f"{p}: unknown section(s) {unknown}; known: {', '.join(CONFIG_SECTIONS)}")
+    return {s: dict(raw.get(s, {})) for s in CONFIG_SECTIONS}
+
+
+def load(directory: str | Path, expect_name: str | None = None) -> TrajectoryModel:
+    """Load the trained model in `directory`, whichever registered model wrote it (or refuse one not `expect_name`)."""
+    from trajkit.models.base import read_model_meta
+
+    meta = read_model_meta(directory, expect_name=expect_name)
+    return get(meta["name"]).load(directory)
