@@ -33,3 +33,39 @@ def main() -> None:
 
 
 # --- pipelines --------------------------------------------------------------------------------------------------
+
+
+def _csv_list(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+@main.command("run")
+@click.argument("spec", type=click.Path(dir_okay=False))
+@click.option("--sdd-root", "--root", "root", required=True, type=click.Path(),
+              help="Dataset root (SDD: the folder holding H_SDD.txt).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder for the table.")
+@click.option("--videos", default=None, help="Comma-separated videos (e.g. hyang_7,quad_0); default: the spec's list.")
+@click.option("--skip-missing", is_flag=True, help="Skip listed videos that are missing (counted in metadata).")
+@click.option("--on-bad-line", type=click.Choice(["error", "skip"]), default=None,
+              help="Malformed lines: stop with an error naming the line (default) or skip and count them.")
+def run_cmd(spec: str, root: str, out: str, videos: str | None, skip_missing: bool, on_bad_line: str | None) -> None:
+    """Run a dataset pipeline SPEC (e.g. pipelines/sdd.toml) and write one canonical Parquet table."""
+    import time
+
+    from trajkit.pipeline import run_pipeline
+    from trajkit.schema import read_table
+
+    t0 = time.perf_counter()
+    path = run_pipeline(spec, root, out, videos=_csv_list(videos), skip_missing=skip_missing, on_bad_line=on_bad_line)
+    table = read_table(path)
+    m = table.meta
+    click.echo(
+        f"wrote {path}: {m['rows']} rows, {table.df['scene'].nunique()} scene(s), "
+        f"{table.df.groupby('scene')['agent_id'].nunique().sum()} agents, {time.perf_counter() - t0:.2f} s"
+    )
+    d = m["dropped"]
+    click.echo(
+        f"dropped: {d['lost_rows']} lost rows, {d['rows_in_frames_with_excluded_types']} rows in "
+        f"{d['frames_with_excluded_types']} steps with excluded types, {sum(d['bad_lines'].values())} bad lines, "
+        f"{len(d['missing_videos'])} missing videos"
+    )

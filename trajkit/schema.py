@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401  (pa.compute)
 import pyarrow.parquet as pq
 
 from trajkit.errors import TrajkitError
@@ -86,19 +87,46 @@ class TrackTable:
         return np.asarray(self.meta["standardisation"]["std"], dtype=np.float64)
 
 
+def _string_array(col: pd.Series, typ: pa.DataType) -> pa.Array:
+    """A string or dictionary<int32, string> Arrow array from a column (categoricals without a Python loop)."""
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        codes = pa.array(np.asarray(col.cat.codes, dtype=np.int32))
+        cats = pa.array([str(c) for c in col.cat.categories], type=pa.string())
+        arr = pa.DictionaryArray.from_arrays(codes, cats)
+    else:
+        arr = pa.array(col.astype(str).to_numpy(dtype=object), type=pa.string())
+        if pa.types.is_dictionary(typ):
+            arr = arr.dictionary_encode()
+    if pa.types.is_dictionary(typ):
+        # Keep only the categories in use, in sorted order, so equal tables give equal bytes.
+        values = pa.array(sorted(set(arr.dictionary.take(pa.compute.unique(arr.indices)).to_pylist())),
+                          type=pa.string())
+        return pa.DictionaryArray.from_arrays(pa.compute.index_in(arr.cast(pa.string()), values), values).cast(typ)
+    return arr.cast(pa.string())
+
+
 def _to_arrow(df: pd.DataFrame) -> pa.Table:
     """Convert a DataFrame with the canonical columns to an Arrow table of exactly ARROW_SCHEMA."""
     arrays = []
     for f in ARROW_SCHEMA:
         col = df[f.name]
-        if pa.types.is_dictionary(f.type):
-            values = pa.array(col.astype(str).to_numpy(dtype=object), type=pa.string())
-            arrays.append(values.dictionary_encode().cast(f.type))
-        elif f.type == pa.string():
-            arrays.append(pa.array(col.astype(str).to_numpy(dtype=object), type=pa.string()))
+        if f.type == pa.string() or pa.types.is_dictionary(f.type):
+            arrays.append(_string_array(col, f.type))
         else:
             arrays.append(pa.array(col.to_numpy(), type=f.type))
     return pa.Table.from_arrays(arrays, schema=ARROW_SCHEMA)
+
+
+def _sort_codes(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(scene code in name order, frame, agent_id) arrays: the canonical sort keys."""
+    scene, _ = pd.factorize(df["scene"], sort=True)
+    return np.asarray(scene, np.int64), df["frame"].to_numpy(np.int64), df["agent_id"].to_numpy(np.int64)
+
+
+def _is_sorted(scene: np.ndarray, frame: np.ndarray, agent: np.ndarray, strict: bool) -> bool:
+    ds, df_, da = np.diff(scene), np.diff(frame), np.diff(agent)
+    last = da > 0 if strict else da >= 0
+    return bool(((ds > 0) | ((ds == 0) & ((df_ > 0) | ((df_ == 0) & last)))).all())
 
 
 def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
@@ -119,7 +147,14 @@ def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
             raise TrajkitError(f"{source}: column '{c}' holds NaN or infinite values")
     if not pd.api.types.is_bool_dtype(df["controlled"]):
         raise TrajkitError(f"{source}: column 'controlled' must be bool, got {df['controlled'].dtype}")
-    types = set(pd.unique(df["agent_type"].astype(str)))
+    col = df["agent_type"]
+    if isinstance(col.dtype, pd.CategoricalDtype):
+        used = col.cat.categories[np.unique(np.asarray(col.cat.codes))[np.unique(col.cat.codes) >= 0]]
+        if (np.asarray(col.cat.codes) < 0).any():
+            raise TrajkitError(f"{source}: column 'agent_type' holds missing values")
+        types = {str(x) for x in used}
+    else:
+        types = {str(x) for x in pd.unique(col)}
     unknown = sorted(types - set(AGENT_TYPES))
     if unknown:
         raise TrajkitError(
@@ -130,13 +165,22 @@ def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
         raise TrajkitError(f"{source}: column 'fold' must be in 0..{N_FOLDS - 1}")
     if len(df) and not np.allclose(df["t"].to_numpy(), df["frame"].to_numpy() / GRID_HZ, atol=1e-9):
         raise TrajkitError(f"{source}: column 't' must equal frame / {GRID_HZ:g}")
-    if df.duplicated(["scene", "frame", "agent_id"]).any():
+    scene, frame, agent = _sort_codes(df)
+    if not _is_sorted(scene, frame, agent, strict=False):
+        order = np.lexsort((agent, frame, scene))
+        scene, frame, agent = scene[order], frame[order], agent[order]
+    if not _is_sorted(scene, frame, agent, strict=True):
         raise TrajkitError(f"{source}: columns 'scene', 'frame', 'agent_id' have duplicate rows")
 
 
 def sort_frame(df: pd.DataFrame) -> pd.DataFrame:
     """Return `df` sorted by scene, frame, agent_id with a fresh index and the canonical column order."""
-    return df.sort_values(list(SORT_KEYS), kind="stable").reset_index(drop=True)[list(COLUMNS)]
+    scene, frame, agent = _sort_codes(df)
+    if _is_sorted(scene, frame, agent, strict=False):
+        out = df.reset_index(drop=True)
+    else:
+        out = df.iloc[np.lexsort((agent, frame, scene))].reset_index(drop=True)
+    return out[list(COLUMNS)]
 
 
 def write_table(table: TrackTable, path: str | os.PathLike) -> Path:
@@ -152,7 +196,7 @@ def write_table(table: TrackTable, path: str | os.PathLike) -> Path:
     arrow = arrow.replace_schema_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True).encode()})
     path = Path(path)
     with atomic_path(path) as tmp:
-        pq.write_table(arrow, tmp, compression="zstd", write_statistics=True)
+        pq.write_table(arrow, tmp, compression="zstd", use_dictionary=["dataset", "scene", "agent_type"])
     return path
 
 
@@ -183,10 +227,8 @@ def read_table(path: str | os.PathLike) -> TrackTable:
     extra = [n for n in schema.names if n not in COLUMNS]
     if extra:
         raise TrajkitError(f"{path}: unexpected column(s) {', '.join(extra)}")
-    df = pf.read().to_pandas()
-    df["agent_type"] = df["agent_type"].astype(pd.CategoricalDtype(AGENT_TYPES))
-    for c in ("dataset", "scene"):
-        df[c] = df[c].astype(object)
+    df = pq.read_table(path, read_dictionary=["dataset", "scene"]).to_pandas()
+    df["agent_type"] = df["agent_type"].astype(str).astype(pd.CategoricalDtype(AGENT_TYPES))
     validate_frame(df, str(path))
     return TrackTable(df=df, meta=meta)
 

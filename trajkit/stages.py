@@ -4,15 +4,17 @@ standardisation -> a canonical TrackTable. Every dataset pipeline (SDD, ARATH, D
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
+from pandas.api.types import union_categoricals
 
 from trajkit.errors import TrajkitError
-from trajkit.resampling import resample_tracks
-from trajkit.schema import AGENT_TYPES, GRID_HZ, N_FOLDS, TrackTable, sort_frame
+from trajkit.resampling import resample_arrays
+from trajkit.schema import AGENT_TYPES, GRID_HZ, N_FOLDS, TrackTable
 
 TRACK_COLUMNS = ("dataset", "scene", "agent_id", "agent_type", "controlled", "t", "x", "y")
 """Columns of world-frame tracks handed to the shared stages (t in seconds, x/y in metres, any rate)."""
@@ -41,74 +43,133 @@ class StageSettings:
             raise TrajkitError(f"exclude_types names unknown type(s) {bad}; known: {', '.join(AGENT_TYPES)}")
 
 
-def exclude_frames_with_types(grid: pd.DataFrame, types: tuple[str, ...]) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Drop every (scene, frame) in which an agent of one of `types` is present, so no window can contain one."""
-    if not types or grid.empty:
-        return grid, {"frames": 0, "rows": 0}
-    is_excluded = grid["agent_type"].astype(str).isin(types).to_numpy()
-    bad = grid.loc[is_excluded, ["scene", "frame"]].drop_duplicates()
-    if bad.empty:
-        return grid, {"frames": 0, "rows": 0}
-    key = pd.MultiIndex.from_frame(grid[["scene", "frame"]])
-    drop = key.isin(pd.MultiIndex.from_frame(bad))
-    return grid[~drop].reset_index(drop=True), {"frames": int(len(bad)), "rows": int(drop.sum())}
+Tracks = pd.DataFrame | Mapping[str, Any]
+"""World-frame tracks: a DataFrame, or a mapping of column name -> array (cheaper for large inputs)."""
 
 
-def assign_folds(grid: pd.DataFrame, n_folds: int = N_FOLDS) -> np.ndarray:
-    """Fold per row: contiguous time blocks per scene, fold k covering the k-th 1/n of the scene's frame span."""
-    frame = grid["frame"].to_numpy()
-    scene_codes, _ = pd.factorize(grid["scene"])
-    fmin = pd.Series(frame).groupby(scene_codes).transform("min").to_numpy()
-    fmax = pd.Series(frame).groupby(scene_codes).transform("max").to_numpy()
-    span = fmax - fmin + 1
-    fold = ((frame - fmin) * n_folds) // span
-    return np.clip(fold, 0, n_folds - 1).astype(np.int8)
+def concat_tracks(frames: list[Tracks]) -> dict[str, Any]:
+    """Concatenate per-scene tracks column by column; string columns become categoricals (no DataFrame copies)."""
+    if not frames:
+        raise TrajkitError("no tracks to concatenate")
+    out: dict[str, Any] = {}
+    for c in TRACK_COLUMNS:
+        cols = [f[c] for f in frames]
+        if c in ("dataset", "scene", "agent_type"):
+            cats = [col if isinstance(col, pd.Categorical) else pd.Categorical(col) for col in cols]
+            out[c] = union_categoricals(cats, sort_categories=True)
+        else:
+            out[c] = np.concatenate([np.asarray(col) for col in cols])
+    return out
 
 
-def fit_standardisation(grid: pd.DataFrame, test_fold: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of x and y over the rows of every fold but `test_fold` (never fitted on test data)."""
-    train = grid["fold"].to_numpy() != test_fold
-    if not train.any():
-        raise TrajkitError("no rows outside the test fold: cannot fit the standardisation")
-    xy = grid.loc[train, ["x", "y"]].to_numpy(np.float64)
-    mean = xy.mean(axis=0)
-    std = xy.std(axis=0)
-    std = np.where(std > 1e-12, std, 1.0)
-    return mean, std
+def _codes(col: pd.Series, sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Integer codes and unique values of a column (fast for categoricals)."""
+    codes, uniques = pd.factorize(col, sort=sort)
+    return codes.astype(np.int64), np.asarray(uniques, dtype=object)
 
 
 def build_table(
-    tracks: pd.DataFrame, settings: StageSettings, meta: dict[str, Any] | None = None
+    tracks: Tracks, settings: StageSettings, meta: dict[str, Any] | None = None
 ) -> TrackTable:
     """Run the shared stages on world-frame `tracks` (TRACK_COLUMNS) and return the canonical TrackTable.
 
-    `meta` (provenance, transforms, drop counts from the reader) is extended with the stages' own records.
+    Vectorised over all agents and scenes (integer keys, no per-row Python). `meta` (provenance, transforms,
+    drop counts from the reader) is extended with the stages' own records.
     """
     settings.check()
-    missing = [c for c in TRACK_COLUMNS if c not in tracks.columns]
+    missing = [c for c in TRACK_COLUMNS if c not in tracks]
     if missing:
         raise TrajkitError(f"tracks handed to the shared stages lack column(s) {missing}")
+    if len(tracks["t"]) == 0:
+        raise TrajkitError("no tracks to build a table from")
     meta = dict(meta or {})
-    agents = tracks.drop_duplicates(["dataset", "scene", "agent_id"])[
-        ["dataset", "scene", "agent_id", "agent_type", "controlled"]
-    ]
-    grid, rstats = resample_tracks(
-        tracks[["dataset", "scene", "agent_id", "t", "x", "y"]],
-        hz=settings.hz,
-        max_gap_s=settings.max_gap_s,
-        keys=("dataset", "scene", "agent_id"),
-    )
-    grid = grid.merge(agents, on=["dataset", "scene", "agent_id"], how="left", validate="many_to_one")
-    grid, excl = exclude_frames_with_types(grid, settings.exclude_types)
-    if grid.empty:
-        raise TrajkitError("no rows left after resampling and type exclusion: nothing to write")
-    grid["fold"] = assign_folds(grid, settings.n_folds)
-    mean, std = fit_standardisation(grid, settings.test_fold)
-    grid["x_std"] = (grid["x"].to_numpy() - mean[0]) / std[0]
-    grid["y_std"] = (grid["y"].to_numpy() - mean[1]) / std[1]
-    grid["agent_type"] = grid["agent_type"].astype(str)
-    grid["controlled"] = grid["controlled"].astype(bool)
+    scene_in, scene_names_in = _codes(tracks["scene"], sort=False)  # appearance order: input stays sorted
+    dataset, dataset_names = _codes(tracks["dataset"])
+    name_rank = np.argsort(np.argsort(scene_names_in.astype(str), kind="stable"))
+    scene_names = scene_names_in[np.argsort(name_rank)]
+    scene = scene_in
+    ds_of_scene = np.full(len(scene_names_in), -1)
+    ds_of_scene[scene] = dataset
+    if (ds_of_scene[scene] != dataset).any():
+        raise TrajkitError("a scene name appears in two datasets: scene names must be unique within a table")
+    agent = np.asarray(tracks["agent_id"], dtype=np.int64)
+    if agent.min() < 0 or agent.max() >= 2**31:
+        raise TrajkitError("agent_id must be in 0 .. 2^31-1")
+    raw_types = tracks["agent_type"]
+    if isinstance(getattr(raw_types, "dtype", None), pd.CategoricalDtype):
+        raw_types = pd.Categorical(raw_types)
+        lut = np.array([AGENT_TYPES.index(c) if c in AGENT_TYPES else -1 for c in raw_types.categories], np.int64)
+        type_code = lut[np.asarray(raw_types.codes)]
+    else:
+        type_code = np.asarray(pd.Categorical(np.asarray(raw_types, dtype=object), categories=AGENT_TYPES).codes,
+                               dtype=np.int64)
+    if (type_code < 0).any():
+        bad = sorted({str(x) for x in np.asarray(tracks["agent_type"], dtype=object)[type_code < 0]})
+        raise TrajkitError(f"unknown agent type(s) {bad}; known: {', '.join(AGENT_TYPES)}")
+    controlled = np.asarray(tracks["controlled"], dtype=bool)
 
+    key = (scene << 32) | agent
+    xy = np.column_stack([np.asarray(tracks["x"], np.float64), np.asarray(tracks["y"], np.float64)])
+    out_key, frame, vals, first, rstats = resample_arrays(
+        key, np.asarray(tracks["t"], np.float64), xy, hz=settings.hz, max_gap_s=settings.max_gap_s
+    )
+    g_scene = name_rank[out_key >> 32]  # from here on, scene codes are in name order
+    g_agent = out_key & 0xFFFFFFFF
+    g_type = type_code[first]
+    g_ctrl = controlled[first]
+
+    # Type exclusion: drop every (scene, frame) holding an excluded agent.
+    excl_codes = [AGENT_TYPES.index(t) for t in settings.exclude_types]
+    dropped_frames = dropped_rows = 0
+    if excl_codes and len(frame):
+        f0 = frame.min()
+        fkey = g_scene * (frame.max() - f0 + 1) + (frame - f0)
+        bad = np.unique(fkey[np.isin(g_type, excl_codes)])
+        if len(bad):
+            drop = np.isin(fkey, bad)
+            dropped_frames, dropped_rows = int(len(bad)), int(drop.sum())
+            keep = ~drop
+            g_scene, g_agent, g_type, g_ctrl, frame, vals = (
+                g_scene[keep], g_agent[keep], g_type[keep], g_ctrl[keep], frame[keep], vals[keep])
+    if len(frame) == 0:
+        raise TrajkitError("no rows left after resampling and type exclusion: nothing to write")
+
+    # Canonical order: scene (by name), frame, agent_id.
+    order = np.lexsort((g_agent, frame, g_scene))
+    g_scene, g_agent, g_type, g_ctrl, frame, vals = (
+        g_scene[order], g_agent[order], g_type[order], g_ctrl[order], frame[order], vals[order])
+
+    # Folds: contiguous fifths of each scene's frame span (rows of a scene are contiguous now).
+    starts = np.flatnonzero(np.r_[True, g_scene[1:] != g_scene[:-1]])
+    fmin = np.repeat(frame[starts], np.diff(np.r_[starts, len(frame)]))
+    fmax = np.repeat(np.maximum.reduceat(frame, starts), np.diff(np.r_[starts, len(frame)]))
+    fold = np.clip(((frame - fmin) * settings.n_folds) // (fmax - fmin + 1), 0, settings.n_folds - 1).astype(np.int8)
+
+    train = fold != settings.test_fold
+    if not train.any():
+        raise TrajkitError("no rows outside the test fold: cannot fit the standardisation")
+    mean = vals[train].mean(axis=0)
+    std = vals[train].std(axis=0)
+    std = np.where(std > 1e-12, std, 1.0)
+    std_vals = (vals - mean) / std
+
+    df = pd.DataFrame(
+        {
+            "dataset": pd.Categorical.from_codes(ds_of_scene[np.argsort(name_rank)][g_scene],
+                                                 categories=list(dataset_names)),
+            "scene": pd.Categorical.from_codes(g_scene, categories=list(scene_names)),
+            "frame": frame,
+            "t": frame / settings.hz,
+            "agent_id": g_agent,
+            "agent_type": pd.Categorical.from_codes(g_type, categories=list(AGENT_TYPES)),
+            "controlled": g_ctrl,
+            "x": vals[:, 0],
+            "y": vals[:, 1],
+            "x_std": std_vals[:, 0],
+            "y_std": std_vals[:, 1],
+            "fold": fold,
+        }
+    )
     folds = sorted(set(range(settings.n_folds)) - {settings.test_fold})
     meta["standardisation"] = {
         "mean": [float(mean[0]), float(mean[1])],
@@ -120,11 +181,13 @@ def build_table(
     meta["grid_hz"] = settings.hz
     meta["n_folds"] = settings.n_folds
     dropped = dict(meta.get("dropped", {}))
-    dropped["rows_in_frames_with_excluded_types"] = excl["rows"]
-    dropped["frames_with_excluded_types"] = excl["frames"]
+    dropped["rows_in_frames_with_excluded_types"] = dropped_rows
+    dropped["frames_with_excluded_types"] = dropped_frames
     meta["dropped"] = dropped
     meta["resampling"] = {**asdict(rstats), "max_gap_s": settings.max_gap_s}
-    counts = grid.groupby("agent_type", observed=True)["agent_id"].count()
-    meta["rows_by_type"] = {str(k): int(v) for k, v in counts.items()}
-    meta["rows"] = int(len(grid))
-    return TrackTable(df=sort_frame(grid), meta=meta)
+    n_by_type = np.bincount(g_type, minlength=len(AGENT_TYPES))
+    meta["rows_by_type"] = {AGENT_TYPES[i]: int(c) for i, c in enumerate(n_by_type) if c}
+    n_by_scene = np.bincount(g_scene, minlength=len(scene_names))
+    meta["rows_by_scene"] = {str(scene_names[i]): int(c) for i, c in enumerate(n_by_scene)}
+    meta["rows"] = int(len(df))
+    return TrackTable(df=df, meta=meta)
