@@ -105,3 +105,91 @@ def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int) -> tuple[t
     c_new = torch.addcmul(sig[:, hidden : 2 * hidden] * c, sig[:, :hidden], g)
     h_new = sig[:, 2 * hidden :] * torch.tanh(c_new)
     return h_new, c_new
+
+
+PAD_SLACK = 1.1
+"""A padded layout is used when its rows are at most PAD_SLACK x the real rows (+ PAD_EXTRA): padding costs
+arithmetic, so it only pays where it is nearly free."""
+PAD_EXTRA = 16
+
+
+@dataclass
+class Layout:
+    """Where the rows of one grouped layer live; only the present (non-empty) groups' weights are used.
+
+    padded: each present group owns a block of `block` rows (real rows first, then inactive dummy rows), so a
+    grouped matmul is one `torch.bmm` over the present groups' weights. sorted: rows sorted by group with no padding,
+    multiplied by one torch._grouped_mm call over the present groups (`impl="grouped"`) or by one matmul per
+    present group (`impl="loop"`, the one-call-per-type-pair layout).
+    """
+
+    padded: bool
+    n_rows: int
+    block: int
+    present: torch.Tensor  # [Gp] ids of the non-empty groups
+    group: torch.Tensor  # [R] group of every row (a dummy row: its block's group)
+    real: torch.Tensor  # [R] bool, False for dummy rows
+    groups: Groups | None  # the sorted layout's groups, numbered 0..Gp-1 over the present groups
+    impl: str
+
+    @classmethod
+    def build(cls, group_sorted: torch.Tensor, n_groups: int, impl: str = "grouped"
+              ) -> tuple[Layout, torch.Tensor]:
+        """A layout for rows with ascending group ids; also the layout row of each of them."""
+        dev = group_sorted.device
+        r = int(group_sorted.shape[0])
+        counts = torch.bincount(group_sorted, minlength=n_groups)
+        present = counts.nonzero().squeeze(1)
+        gp, blk = int(present.shape[0]), (int(counts.max()) if r else 0)
+        block_of = torch.full((n_groups,), -1, dtype=torch.long, device=dev)
+        block_of[present] = torch.arange(gp, device=dev)
+        if impl == "grouped" and r and gp * blk <= PAD_SLACK * r + PAD_EXTRA:
+            start = torch.cumsum(counts, 0) - counts
+            rank = torch.arange(r, device=dev) - start[group_sorted]
+            where = block_of[group_sorted] * blk + rank
+            real = torch.zeros(gp * blk, dtype=torch.bool, device=dev)
+            real[where] = True
+            return cls(True, gp * blk, blk, present, present.repeat_interleave(blk), real, None, impl), where
+        groups = Groups.from_sorted(block_of[group_sorted], gp)
+        where = torch.arange(r, device=dev)
+        real = torch.ones(r, dtype=torch.bool, device=dev)
+        return cls(False, r, blk, present, group_sorted, real, groups, impl), where
+
+    def key(self) -> tuple[int, ...]:
+        """The present groups, as a hashable key (for caching selected weights)."""
+        return tuple(self.present.tolist())
+
+    def select(self, w: torch.Tensor) -> torch.Tensor:
+        """The weights [G, ...] this layout multiplies with: the present groups' [Gp, ...]."""
+        return w.index_select(0, self.present)
+
+    def rows_of(self, v: torch.Tensor) -> torch.Tensor:
+        """A per-group tensor [G, ...] expanded to one entry per row [R, ...] (e.g. biases)."""
+        return v[self.group]
+
+    def mm(self, x: torch.Tensor, w_sel: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
+        """Row-wise x [R, I] @ own group's weight (from `select`) [+ add [R, O]] -> [R, O]."""
+        if self.padded:
+            gp, blk = int(self.present.shape[0]), self.block
+            xb = x.reshape(gp, blk, x.shape[-1])
+            if add is None:
+                return torch.bmm(xb, w_sel).view(self.n_rows, -1)
+            return torch.baddbmm(add.reshape(gp, blk, -1), xb, w_sel).view(self.n_rows, -1)
+        assert self.groups is not None
+        out = grouped_matmul(x, w_sel, self.groups, self.impl)
+        return out if add is None else out + add
+
+    def mm_time(self, x: torch.Tensor, w_sel: torch.Tensor, add: torch.Tensor) -> torch.Tensor:
+        """The same for every step at once: x [T, R, I] -> [T, R, O] (+ add [R, O] at every step)."""
+        t, r, i = x.shape
+        if self.padded:
+            gp, blk = int(self.present.shape[0]), self.block
+            xb = x.view(t, gp, blk, i).transpose(0, 1).reshape(gp, t * blk, i)
+            out = torch.bmm(xb, w_sel).view(gp, t, blk, -1).transpose(0, 1).reshape(t, r, -1)
+            return out + add
+        assert self.groups is not None
+        g = self.groups
+        tg = Groups(group=g.group.repeat_interleave(t), offs=g.offs * t, bounds=[(k, a * t, b * t) for k, a, b in
+                                                                                   g.bounds])
+        out = grouped_matmul(x.transpose(0, 1).reshape(r * t, i), w_sel, tg, self.impl).view(r, t, -1)
+        return out.transpose(0, 1) + add

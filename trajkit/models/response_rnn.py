@@ -22,12 +22,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
+import numpy as np
 import torch
 
-from trajkit.batch import Batch
-from trajkit.models.grouped import GroupedLinear, GroupedLSTMCell, Groups, uniform_
+from trajkit import zoo
+from trajkit.batch import Batch, Prediction
+from trajkit.errors import TrajkitError
+from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.grouped import GroupedLinear, GroupedLSTMCell, Layout, lstm_pointwise, uniform_
+from trajkit.models.motion import bivariate_nll, cumulative_gaussian
 from trajkit.schema import AGENT_TYPES
 
 ROBOT = "robot"
@@ -36,37 +41,42 @@ ROBOT = "robot"
 
 @dataclass
 class GraphPlan:
-    """The graph of one batch, fixed for the whole forward pass; rows sorted by group.
+    """The graph of one batch, fixed for the whole forward pass.
 
-    Slots: every window has N + 1 node slots (its agents, then the controlled agent), flat index b * (N + 1) + i.
-    Edge bank rows: spatial edges (sorted by type pair) then one temporal edge per node (in node order).
+    Slots: every window has N + 1 node slots (its agents, then the controlled agent), flat index b * (N + 1) + i,
+    plus one trash slot S = B * (N + 1) for dummy rows. Node rows (one per agent that is ever active, grouped by
+    type) and edge-bank rows (spatial edges grouped by ordered type pair, then one temporal edge per node grouped by
+    type) live in grouped Layouts (trajkit.models.grouped), possibly with inactive dummy rows.
     """
 
-    n_slots: int
-    node_slot: torch.Tensor  # [Nn] slot of each node, nodes sorted by type
-    nodes: Groups  # node rows grouped by type
-    spatial_src: torch.Tensor  # [Es] slot of the edge's source (the node that attends over it)
-    spatial_dst: torch.Tensor  # [Es] slot of the edge's target (an agent or the robot)
-    to_robot: torch.Tensor  # [Es] bool: the target is the controlled agent
-    bank: Groups  # edge bank rows (Es spatial + Nn temporal) grouped by edge type
-    in_a: torch.Tensor  # [E] index into cat(P_t, P_{t-1}) of the minuend of each edge input
-    in_b: torch.Tensor  # [E] index of the subtrahend
-    nbr: torch.Tensor  # [Nn, D] spatial-edge row of each node's outgoing edges (Es = padding)
-    robot_slot: torch.Tensor  # [B] slot of each window's controlled agent
+    n_slots: int  # S (without the trash slot)
+    n_agents: int  # N
+    node: Layout
+    node_slot: torch.Tensor  # [Rn] slot of each node row (dummies: trash slot)
+    bank: Layout
+    slot_a: torch.Tensor  # [Rb] the edge's target slot (spatial) or the node's slot (temporal); dummies: trash
+    slot_b: torch.Tensor  # [Rb] the edge's source slot (both kinds); dummies: trash
+    spatial: torch.Tensor  # [Rb] bool: a spatial edge row
+    to_robot: torch.Tensor  # [Rb] bool: a spatial edge to the controlled agent
+    temporal_row: torch.Tensor  # [Rn] bank row of each node's temporal edge (dummies: 0)
+    nbr: torch.Tensor  # [Rn, D] bank rows of each node's outgoing spatial edges (padding: 0)
+    nbr_valid: torch.Tensor  # [Rn, D] bool
+    robot_slot: torch.Tensor  # [B]
 
     @property
-    def n_spatial(self) -> int:
-        """Number of spatial edges Es."""
-        return int(self.spatial_src.shape[0])
+    def in_a(self) -> torch.Tensor:
+        """Index into cat(P_t, P_{t-1}) of the minuend of each edge input (target at t, or the node at t)."""
+        return self.slot_a
 
     @property
-    def n_nodes(self) -> int:
-        """Number of nodes Nn."""
-        return int(self.node_slot.shape[0])
+    def in_b(self) -> torch.Tensor:
+        """Index of the subtrahend (the source at t, or the node at t - 1)."""
+        s1 = self.n_slots + 1
+        return torch.where(self.spatial | ~self.bank.real, self.slot_b, self.slot_b + s1)
 
 
 def build_plan(type_slot: torch.Tensor, node_any: torch.Tensor, robot_any: torch.Tensor, n_types: int,
-               pair_ok: torch.Tensor | None = None) -> GraphPlan:
+               pair_ok: torch.Tensor | None = None, impl: str = "grouped") -> GraphPlan:
     """The graph of a batch: nodes that are ever active, and every ordered pair of them plus node -> robot.
 
     type_slot [B, N] type slot per agent; node_any [B, N] / robot_any [B] active at some step of the pass;
@@ -74,15 +84,17 @@ def build_plan(type_slot: torch.Tensor, node_any: torch.Tensor, robot_any: torch
     """
     dev = type_slot.device
     b, n = type_slot.shape
-    m = n + 1
-    k = n_types
+    m, k = n + 1, n_types
+    trash = b * m
     nb, ni = node_any.nonzero(as_tuple=True)
     nt = type_slot[nb, ni]
     order = torch.argsort(nt, stable=True)
     nb, ni, nt = nb[order], ni[order], nt[order]
-    node_slot = nb * m + ni
-    node_of_slot = torch.full((b * m,), -1, dtype=torch.long, device=dev)
-    node_of_slot[node_slot] = torch.arange(len(node_slot), device=dev)
+    node_layout, node_where = Layout.build(nt, k, impl)
+    node_slot = torch.full((node_layout.n_rows,), trash, dtype=torch.long, device=dev)
+    node_slot[node_where] = nb * m + ni
+    row_of_slot = torch.full((trash + 1,), -1, dtype=torch.long, device=dev)
+    row_of_slot[node_slot[node_where]] = node_where
 
     tgt_any = torch.cat([node_any, robot_any[:, None]], dim=1)  # [B, N+1]
     pair = node_any[:, :, None] & tgt_any[:, None, :]
@@ -96,26 +108,34 @@ def build_plan(type_slot: torch.Tensor, node_any: torch.Tensor, robot_any: torch
     g = type_slot[eb, ei] * (k + 1) + dst_type
     order = torch.argsort(g, stable=True)
     eb, ei, ej, g = eb[order], ei[order], ej[order], g[order]
-    src, dst = eb * m + ei, eb * m + ej
     n_spatial_groups = k * (k + 1)
-    bank_group = torch.cat([g, n_spatial_groups + nt])
-    bank = Groups.from_sorted(bank_group, n_spatial_groups + k)
-    s = b * m
-    in_a = torch.cat([dst, node_slot])
-    in_b = torch.cat([src, s + node_slot])
+    bank_layout, bank_where = Layout.build(torch.cat([g, n_spatial_groups + nt]), n_spatial_groups + k, impl)
+    es = len(g)
+    rb = bank_layout.n_rows
+    slot_a = torch.full((rb,), trash, dtype=torch.long, device=dev)
+    slot_b = torch.full((rb,), trash, dtype=torch.long, device=dev)
+    slot_a[bank_where] = torch.cat([eb * m + ej, nb * m + ni])
+    slot_b[bank_where] = torch.cat([eb * m + ei, nb * m + ni])
+    spatial = torch.zeros(rb, dtype=torch.bool, device=dev)
+    spatial[bank_where[:es]] = True
+    to_robot = torch.zeros(rb, dtype=torch.bool, device=dev)
+    to_robot[bank_where[:es]] = ej == n
+    temporal_row = torch.zeros(node_layout.n_rows, dtype=torch.long, device=dev)
+    temporal_row[node_where] = bank_where[es:]
 
-    es, nn_ = len(src), len(node_slot)
-    src_node = node_of_slot[src]
-    by_src = torch.argsort(src_node, stable=True)
-    deg = torch.bincount(src_node, minlength=nn_)
-    d = int(deg.max()) if es else 0
+    src_row = row_of_slot[eb * m + ei]  # node row of each spatial edge's source
+    by_src = torch.argsort(src_row, stable=True)
+    deg = torch.bincount(src_row, minlength=node_layout.n_rows)
+    d = max(int(deg.max()) if es else 0, 1)
     start = torch.cumsum(deg, 0) - deg
-    rank = torch.arange(es, device=dev) - start[src_node[by_src]]
-    nbr = torch.full((nn_, max(d, 1)), es, dtype=torch.long, device=dev)
-    nbr[src_node[by_src], rank] = by_src
-    return GraphPlan(n_slots=s, node_slot=node_slot, nodes=Groups.from_sorted(nt, k), spatial_src=src,
-                     spatial_dst=dst, to_robot=ej == n, bank=bank, in_a=in_a, in_b=in_b, nbr=nbr,
-                     robot_slot=torch.arange(b, device=dev) * m + n)
+    rank = torch.arange(es, device=dev) - start[src_row[by_src]]
+    nbr = torch.zeros((node_layout.n_rows, d), dtype=torch.long, device=dev)
+    nbr_valid = torch.zeros((node_layout.n_rows, d), dtype=torch.bool, device=dev)
+    nbr[src_row[by_src], rank] = bank_where[:es][by_src]
+    nbr_valid[src_row[by_src], rank] = True
+    return GraphPlan(n_slots=trash, n_agents=n, node=node_layout, node_slot=node_slot, bank=bank_layout,
+                     slot_a=slot_a, slot_b=slot_b, spatial=spatial, to_robot=to_robot, temporal_row=temporal_row,
+                     nbr=nbr, nbr_valid=nbr_valid, robot_slot=torch.arange(b, device=dev) * m + n)
 
 
 def gaussian_params(raw: torch.Tensor) -> torch.Tensor:
@@ -130,6 +150,11 @@ def draw(params: torch.Tensor, generator: torch.Generator | None) -> torch.Tenso
     x = params[..., 0] + params[..., 2] * z[..., 0]
     y = params[..., 1] + params[..., 3] * (rho * z[..., 0] + torch.sqrt((1 - rho**2).clamp(min=0)) * z[..., 1])
     return torch.stack([x, y], dim=-1)
+
+
+def _tiny(x: torch.Tensor, w_rows: torch.Tensor, b_rows: torch.Tensor) -> torch.Tensor:
+    """Per-row affine map of a 2-wide input: x [..., R, 2], w_rows [R, 2, O], b_rows [R, O] -> [..., R, O]."""
+    return torch.addcmul(torch.addcmul(b_rows, x[..., 0:1], w_rows[:, 0]), x[..., 1:2], w_rows[:, 1])
 
 
 class ResponseRNNNet(torch.nn.Module):
@@ -152,107 +177,135 @@ class ResponseRNNNet(torch.nn.Module):
         self.node_cell = GroupedLSTMCell(n_types, 2 * embed, node_hidden)
         self.head = GroupedLinear(n_types, node_hidden, 5)
 
-    def run(self, plan: GraphPlan, pos: torch.Tensor, act_bank: torch.Tensor, in_keep: torch.Tensor,
-            n_roll: int = 0, robot_roll: torch.Tensor | None = None, act_roll: torch.Tensor | None = None,
-            outputs_from: int = 0, sample: bool = False, generator: torch.Generator | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _weights(self, bank: Layout, node: Layout) -> tuple[torch.Tensor, ...]:
+        """The present groups' weights (and the attention's bilinear form A = W_t W_s^T / sqrt(d_e)).
+
+        Without autograd they are cached per set of present groups, and recomputed when any parameter changed
+        (its version counter moved), so repeated predictions do not copy weights again."""
+        key = None
+        if not torch.is_grad_enabled():
+            key = (bank.key(), node.key(), tuple(p._version for p in self.parameters()),
+                   tuple(p.data_ptr() for p in self.parameters()))
+            hit = getattr(self, "_weight_cache", {}).get(key)
+            if hit is not None:
+                return hit
+        out = (bank.select(self.edge_cell.w_ih), bank.select(self.edge_cell.w_hh),
+               node.select(torch.cat([self.node_cell.w_ih, self.node_cell.w_hh], dim=1)),
+               node.select(self.node_embed_h.weight), node.select(self.head.weight),
+               (self.att_temporal @ self.att_spatial.T) * (1.0 / math.sqrt(self.att_dim)))
+        if key is not None:
+            self._weight_cache = {key: out}  # one entry: the latest graph's
+        return out
+
+    def run(self, plan: GraphPlan, pos: torch.Tensor, act: torch.Tensor, in_keep: torch.Tensor,
+            n_roll: int = 0, robot_roll: torch.Tensor | None = None, outputs_from: int = 0, sample: bool = False,
+            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the graph over T0 given steps, then `n_roll` steps fed with its own predictions.
 
-        pos [T0, S, 2] standardised slot positions (robot slots hold R^{t+1}); act_bank [T0, E] edge-bank row active;
-        in_keep [T0, E] multiplier of each edge input (0 for an invalid displacement or an ablated robot input).
-        Roll-out steps use robot_roll [n_roll, B, 2] (R^{t+1}), act_roll [E] (spatial+temporal, fixed) and feed
-        back the predicted mean (or a draw when `sample`). Returns raw outputs [T0 - outputs_from + n_roll, Nn, 5]
-        for the next step after each of the given steps from `outputs_from` on and each roll-out step, and the
-        positions fed back [n_roll, Nn, 2] (standardised).
+        pos [T0, S + 1, 2] standardised slot positions (robot slots hold R^{t+1}); act [T0, Rb] bank rows active;
+        in_keep [T0, Rb] multiplier of each edge input (0 for an invalid displacement or an ablated robot input).
+        Roll-out steps use robot_roll [n_roll, B, 2] (R^{t+1}), keep the activity of the last given step (the graph
+        persists) and feed back the predicted mean (or a draw when `sample`). Returns raw outputs
+        [T0 - outputs_from + n_roll, Rn, 5] (the next step after each given step from `outputs_from` on and after each
+        roll-out step) and the positions fed back [n_roll, Rn, 2] (standardised).
         """
-        t0, s, _ = pos.shape
-        nn_, es = plan.n_nodes, plan.n_spatial
+        t0 = pos.shape[0]
+        bank, node = plan.bank, plan.node
         he, hn = self.edge_hidden, self.node_hidden
-        bank, nodes, impl = plan.bank, plan.nodes, self.impl
-        e_rows = bank.rows
-        # inputs of every given step, vectorised over time
+        rb, rn = bank.n_rows, node.n_rows
+        w_ih, w_hh, n_w, nh_w, hd_w, att = self._weights(bank, node)
+        # per-row biases and small weights, once per pass
+        ew_in, eb_in = bank.rows_of(self.edge_embed.weight), bank.rows_of(self.edge_embed.bias)
+        b_e = bank.rows_of(self.edge_cell.bias)
+        nx_w, nx_b = node.rows_of(self.node_embed_x.weight), node.rows_of(self.node_embed_x.bias)
+        nh_b, n_b, hd_b = node.rows_of(self.node_embed_h.bias), node.rows_of(self.node_cell.bias), node.rows_of(
+            self.head.bias)
+
+        def head(h: torch.Tensor) -> torch.Tensor:
+            """Output layer of each node's type: h [Rn, Hn] or [T, Rn, Hn] -> [..., 5]."""
+            if h.dim() == 3:
+                if node.padded:
+                    return node.mm_time(h, hd_w, hd_b)
+                return torch.einsum("tri,rio->tro", h, node.rows_of(self.head.weight)) + hd_b
+            if node.padded:
+                return node.mm(h, hd_w, hd_b)
+            return torch.baddbmm(hd_b[:, None], h[:, None], node.rows_of(self.head.weight)).squeeze(1)
+
+        # inputs of every given step at once
         prev = torch.cat([pos[:1], pos[:-1]], dim=0)
-        both = torch.cat([pos, prev], dim=1)  # [T0, 2S, 2]
-        e_in = (both[:, plan.in_a] - both[:, plan.in_b]) * in_keep[..., None]  # [T0, E, 2]
-        e_emb = torch.relu(self.edge_embed.tiny(e_in.reshape(t0 * e_rows, 2), bank.group.repeat(t0)))
-        e_gi = self._time_gates(self.edge_cell, e_emb.view(t0, e_rows, -1), bank)  # [E, T0, 4He]
-        x_nodes = pos[:, plan.node_slot]  # [T0, Nn, 2]
-        n_emb_x = torch.relu(self.node_embed_x.tiny(x_nodes.reshape(t0 * nn_, 2), nodes.group.repeat(t0)))
-        n_emb_x = n_emb_x.view(t0, nn_, -1)
-        act_nodes = act_bank[:, es:]
+        both = torch.cat([pos, prev], dim=1)  # [T0, 2(S+1), 2]
+        in_a, in_b = plan.in_a, plan.in_b
+        e_in = (both[:, in_a] - both[:, in_b]) * in_keep[..., None]
+        e_gi = bank.mm_time(torch.relu(_tiny(e_in, ew_in, eb_in)), w_ih, b_e)  # [T0, Rb, 4He]
+        emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
+        act_nodes = act[:, plan.temporal_row] & node.real
+        a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
+        m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
+        neg = torch.zeros_like(a_nbr, dtype=pos.dtype).masked_fill(~a_nbr, -1e30)
+        a_f = a_nbr.to(pos.dtype)
+        full_e = act.all(dim=1).tolist()
+        full_n = (act_nodes | ~node.real).all(dim=1).tolist()
+        some_nbr = (a_nbr.any(dim=-1) | ~act_nodes).all(dim=1).tolist()
 
-        h_e = pos.new_zeros(e_rows, he)
-        c_e = pos.new_zeros(e_rows, he)
-        h_n = pos.new_zeros(nn_, hn)
-        c_n = pos.new_zeros(nn_, hn)
-        outs: list[torch.Tensor] = []
-        fed: list[torch.Tensor] = []
-        head_w, head_b = self.head.weight[nodes.group], self.head.bias[nodes.group]
-        scale = 1.0 / math.sqrt(self.att_dim)
-        zero_row = pos.new_zeros(1, he)
+        def step(gates_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
+            h_e, c_e, h_n, c_n = state
+            h1, c1 = lstm_pointwise(bank.mm(h_e, w_hh, gates_e), c_e, he)
+            if full_e[t]:
+                h_e, c_e = h1, c1
+            else:
+                keep = act[t][:, None]
+                h_e, c_e = torch.where(keep, h1, h_e), torch.where(keep, c1, c_e)
+            # attention of each node over its active outgoing spatial edges (scores scaled by m / sqrt(d_e))
+            h_t = h_e[plan.temporal_row]
+            vals = h_e[plan.nbr]  # [Rn, D, He]
+            u = (h_t @ att) * m_scale[t]
+            scores = torch.bmm(vals, u[:, :, None]).squeeze(-1) + neg[t]
+            w = torch.softmax(scores, dim=1)
+            if not some_nbr[t]:
+                w = w * a_f[t]
+            attended = torch.bmm(w[:, None], vals).squeeze(1)
+            emb_h = torch.relu(node.mm(torch.cat([h_t, attended], dim=1), nh_w, nh_b))
+            h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n], dim=1), n_w, n_b), c_n, hn)
+            if full_n[t]:
+                h_n, c_n = h2, c2
+            else:
+                keep_n = act_nodes[t][:, None]
+                h_n, c_n = torch.where(keep_n, h2, h_n), torch.where(keep_n, c2, c_n)
+            state[:] = [h_e, c_e, h_n, c_n]
 
-        def node_step(gi_e: torch.Tensor, a_bank: torch.Tensor, emb_x: torch.Tensor, a_nodes: torch.Tensor,
-                      h_e: torch.Tensor, c_e: torch.Tensor, h_n: torch.Tensor, c_n: torch.Tensor):
-            h_new, c_new = self.edge_cell.step(gi_e, h_e, c_e, bank, impl)
-            keep = a_bank[:, None]
-            h_e = torch.where(keep, h_new, h_e)
-            c_e = torch.where(keep, c_new, c_e)
-            # attention of each node over its active outgoing spatial edges
-            h_sp = torch.cat([h_e[:es], zero_row], dim=0)
-            a_nbr = torch.cat([a_bank[:es], a_bank.new_zeros(1)])[plan.nbr]  # [Nn, D]
-            keys = (h_sp @ self.att_spatial)[plan.nbr]  # [Nn, D, d]
-            h_t = h_e[es:]
-            q = h_t @ self.att_temporal  # [Nn, d]
-            m = a_nbr.sum(dim=1, keepdim=True)
-            scores = torch.bmm(keys, q[:, :, None]).squeeze(-1) * (m * scale)
-            w = torch.softmax(scores.masked_fill(~a_nbr, -1e30), dim=1) * a_nbr
-            attended = torch.bmm(w[:, None, :], h_sp[plan.nbr]).squeeze(1)  # [Nn, He]
-            emb_h = torch.relu(self.node_embed_h(torch.cat([h_t, attended], dim=1), nodes, impl))
-            gi_n = self.node_cell.input_gates(torch.cat([emb_x, emb_h], dim=1), nodes, impl)
-            hn_new, cn_new = self.node_cell.step(gi_n, h_n, c_n, nodes, impl)
-            keep_n = a_nodes[:, None]
-            h_n = torch.where(keep_n, hn_new, h_n)
-            c_n = torch.where(keep_n, cn_new, c_n)
-            return h_e, c_e, h_n, c_n
-
-        def head(h_n: torch.Tensor) -> torch.Tensor:
-            return torch.baddbmm(head_b[:, None, :], h_n[:, None, :], head_w).squeeze(1)
-
+        state = [pos.new_zeros(rb, he), pos.new_zeros(rb, he), pos.new_zeros(rn, hn), pos.new_zeros(rn, hn)]
+        hs: list[torch.Tensor] = []
         for t in range(t0):
-            h_e, c_e, h_n, c_n = node_step(e_gi[:, t], act_bank[t], n_emb_x[t], act_nodes[t], h_e, c_e, h_n, c_n)
+            step(e_gi[t], t, emb_x_all[t], state)
             if t >= outputs_from:
-                outs.append(head(h_n))
+                hs.append(state[2])
+        outs = [head(torch.stack(hs))] if hs else []
+        fed: list[torch.Tensor] = []
         if n_roll:
-            assert robot_roll is not None and act_roll is not None
-            a_nodes = act_roll[es:]
+            assert robot_roll is not None
+            last = t0 - 1
             # persisting nodes always have a previous position during the roll-out: displacements are valid
-            keep_roll = torch.cat([in_keep[-1, :es], in_keep.new_ones(nn_)])[:, None]
-            p_prev, p_cur = pos[-1], None
+            keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None]
+            keep_all = bool((keep_in == 1).all() | ~bank.real.any())
+            out = outs[0][-1] if outs else head(state[2])
+            p_prev = pos[last]
+            x_prev = p_prev[plan.node_slot]
             for r in range(n_roll):
-                params = gaussian_params(outs[-1])
-                step = draw(params, generator) if sample else params[:, :2]
-                x_cur = p_prev[plan.node_slot]
-                new = x_cur + step if self.velocity else step
+                mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
+                new = x_prev + mu if self.velocity else mu
                 p_cur = p_prev.index_copy(0, plan.node_slot, new).index_copy(0, plan.robot_slot, robot_roll[r])
                 both = torch.cat([p_cur, p_prev], dim=0)
-                e_in = (both[plan.in_a] - both[plan.in_b]) * keep_roll
-                emb = torch.relu(self.edge_embed.tiny(e_in, bank.group))
-                gi_e = self.edge_cell.input_gates(emb, bank, impl)
-                emb_x = torch.relu(self.node_embed_x.tiny(new, nodes.group))
-                h_e, c_e, h_n, c_n = node_step(gi_e, act_roll, emb_x, a_nodes, h_e, c_e, h_n, c_n)
-                outs.append(head(h_n))
+                e_in = both[in_a] - both[in_b]
+                if not keep_all:
+                    e_in = e_in * keep_in
+                gi = bank.mm(torch.relu(_tiny(e_in, ew_in, eb_in)), w_ih, b_e)
+                step(gi, last, torch.relu(_tiny(new, nx_w, nx_b)), state)
+                out = head(state[2])
+                outs.append(out[None])
                 fed.append(new)
-                p_prev = p_cur
-        raw = torch.stack(outs) if outs else pos.new_zeros(0, nn_, 5)
-        return raw, (torch.stack(fed) if fed else pos.new_zeros(0, nn_, 2))
-
-    def _time_gates(self, cell: GroupedLSTMCell, emb: torch.Tensor, groups: Groups) -> torch.Tensor:
-        """Input gates of every step at once: emb [T0, R, I] -> [R, T0, 4H] (rows stay grouped, time inside)."""
-        t0, r, i = emb.shape
-        flat = emb.transpose(0, 1).reshape(r * t0, i)
-        tg = Groups(group=groups.group.repeat_interleave(t0), offs=groups.offs * t0,
-                    bounds=[(g, a * t0, b * t0) for g, a, b in groups.bounds])
-        return cell.input_gates(flat, tg, self.impl).view(r, t0, -1)
+                p_prev, x_prev = p_cur, new
+        raw = torch.cat(outs, dim=0) if outs else pos.new_zeros(0, rn, 5)
+        return raw, (torch.stack(fed) if fed else pos.new_zeros(0, rn, 2))
 
 
 # --- glue between Batch objects and the network --------------------------------------------------------------
@@ -270,20 +323,18 @@ class GraphInputs:
     """Standardised network inputs built from a Batch (see `graph_inputs`)."""
 
     plan: GraphPlan
-    pos: torch.Tensor  # [T0, S, 2]
-    act_bank: torch.Tensor  # [T0, E] edge-bank rows active (spatial edges, then temporal edges = nodes)
-    in_keep: torch.Tensor  # [T0, E]
+    pos: torch.Tensor  # [T0, S + 1, 2]
+    act: torch.Tensor  # [T0, Rb] edge-bank rows active
+    in_keep: torch.Tensor  # [T0, Rb]
 
     def run(self, net: ResponseRNNNet, **kw: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """net.run on these inputs; a roll-out keeps the activity of the last given step (persisting graph)."""
-        if kw.get("n_roll"):
-            kw.setdefault("act_roll", self.act_bank[-1])
-        return net.run(self.plan, self.pos, self.act_bank, self.in_keep, **kw)
+        """net.run on these inputs."""
+        return net.run(self.plan, self.pos, self.act, self.in_keep, **kw)
 
 
 def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tensor, robot_next_m: torch.Tensor,
                  robot_next_mask: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
-                 radius: float | None = None, zero_robot: bool = False) -> GraphInputs:
+                 radius: float | None = None, zero_robot: bool = False, impl: str = "grouped") -> GraphInputs:
     """Slot tensors for T0 given steps: agent positions pos_m [B, N, T0, 2] (metres) with mask [B, N, T0], and the
     robot's next planned position robot_next_m [B, T0, 2] (R^{t+1} for step t) with robot_next_mask [B, T0]."""
     b, n, t0, _ = pos_m.shape
@@ -291,41 +342,41 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     slots_m = torch.cat([pos_m, robot_next_m[:, None]], dim=1)  # [B, N+1, T0, 2]
     act3 = torch.cat([mask, robot_next_mask[:, None]], dim=1)  # [B, N+1, T0]
     pair_ok = None
-    d_ok = None
     if radius is not None:
         d = torch.linalg.vector_norm(slots_m[:, None, :, :] - pos_m[:, :, None], dim=-1)  # [B, N, N+1, T0]
-        d_ok = (d <= radius) & act3[:, None] & mask[:, :, None]
-        pair_ok = d_ok.any(dim=-1)
-    plan = build_plan(type_slot, mask.any(dim=-1), robot_next_mask.any(dim=-1), n_types, pair_ok)
-    pos = ((slots_m - mean) / std).permute(2, 0, 1, 3).reshape(t0, b * m, 2)
-    act = act3.permute(2, 0, 1).reshape(t0, b * m)
-    prev_act = torch.cat([torch.zeros_like(act[:1]), act[:-1]], dim=0)
-    disp_ok = act[:, plan.node_slot] & prev_act[:, plan.node_slot]  # [T0, Nn]
-    keep_sp = torch.ones(t0, plan.n_spatial, dtype=pos.dtype, device=pos.device)
-    if zero_robot:
-        keep_sp = keep_sp * (~plan.to_robot).to(pos.dtype)
-    in_keep = torch.cat([keep_sp, disp_ok.to(pos.dtype)], dim=1)
-    act_sp = act[:, plan.spatial_src] & act[:, plan.spatial_dst]
-    if d_ok is not None:
-        es_b, es_i = plan.spatial_src // m, plan.spatial_src % m
-        es_j = plan.spatial_dst % m
-        act_sp = act_sp & d_ok[es_b, es_i, es_j].T
-    act_bank = torch.cat([act_sp, act[:, plan.node_slot]], dim=1)
-    return GraphInputs(plan=plan, pos=pos, act_bank=act_bank, in_keep=in_keep)
+        pair_ok = ((d <= radius) & act3[:, None] & mask[:, :, None]).any(dim=-1)
+    plan = build_plan(type_slot, mask.any(dim=-1), robot_next_mask.any(dim=-1), n_types, pair_ok, impl)
+    s = b * m
+    zeros = pos_m.new_zeros(t0, 1, 2)
+    flat_m = torch.cat([slots_m.permute(2, 0, 1, 3).reshape(t0, s, 2), zeros], dim=1)  # [T0, S+1, 2]
+    pos = (flat_m - mean) / std
+    act_s = torch.cat([act3.permute(2, 0, 1).reshape(t0, s), act3.new_zeros(t0, 1)], dim=1)  # [T0, S+1]
+    act = act_s[:, plan.slot_a] & act_s[:, plan.slot_b] & plan.bank.real
+    if radius is not None:
+        d_e = torch.linalg.vector_norm(flat_m[:, plan.slot_a] - flat_m[:, plan.slot_b], dim=-1)
+        act &= (d_e <= radius) | ~plan.spatial
+    prev_act = torch.cat([torch.zeros_like(act_s[:1]), act_s[:-1]], dim=0)
+    disp_ok = act_s[:, plan.slot_a] & prev_act[:, plan.slot_a] & ~plan.spatial & plan.bank.real
+    keep = plan.spatial & ~(plan.to_robot & zero_robot)
+    in_keep = (keep | disp_ok).to(pos.dtype)
+    return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep)
 
 
 def batch_graph(batch: Batch, lookup: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
-                steps: int, radius: float | None = None, zero_robot: bool = False) -> GraphInputs:
+                steps: int, radius: float | None = None, zero_robot: bool = False, impl: str = "grouped"
+                ) -> GraphInputs:
     """Graph inputs for the first `steps` steps of a batch (the robot's node at step t holds R^{t+1})."""
     return graph_inputs(batch.pos[:, :, :steps], batch.mask[:, :, :steps], lookup.to(batch.types.device)[batch.types],
                         batch.robot_pos[:, 1 : steps + 1], batch.robot_mask[:, 1 : steps + 1], n_types, mean, std,
-                        radius, zero_robot)
+                        radius, zero_robot, impl)
 
 
-def node_index(plan: GraphPlan, n_agents: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(window, agent) index of every node of the plan."""
-    m = n_agents + 1
-    return plan.node_slot // m, plan.node_slot % m
+def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The real node rows of the plan, and their (window, agent) index."""
+    rows = plan.node.real.nonzero().squeeze(1)
+    slot = plan.node_slot[rows]
+    m = plan.n_agents + 1
+    return rows, slot // m, slot % m
 
 
 def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
@@ -335,25 +386,27 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`)."""
     obs, pred = batch.obs_len, batch.pred_len
     b, n = batch.types.shape
-    gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot)
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl)
     robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
     raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, outputs_from=obs - 1, sample=sample,
                       generator=generator)
-    p = gaussian_params(raw)  # [P, Nn, 5] standardised
-    wb, wi = node_index(gi.plan, n)
+    rows, wb, wi = node_index(gi.plan)
+    p = gaussian_params(raw[:, rows])  # [P, Nn, 5] standardised
+    fed = fed[:, rows]
     last_obs = (batch.pos[wb, wi, obs - 1] - mean) / std  # [Nn, 2]
     final = draw(p[-1], generator) if sample else p[-1, :, :2]
     if net.velocity:
         final = (fed[-1] if len(fed) else last_obs) + final
     path = torch.cat([fed, final[None]], dim=0)  # [P, Nn, 2] standardised
+    p = p.transpose(0, 1)  # [Nn, P, 5]
     sig = p[..., 2:4] * std
-    if net.velocity:
-        cov = cumulative_gaussian(p[..., :2] * std, sig, p[..., 4])  # over the time axis 0
-        params_m = torch.cat([path * std + mean, cov[..., 2:]], dim=-1)
+    if net.velocity:  # one-step displacement Gaussians -> Gaussians of the position (covariances add)
+        cov = cumulative_gaussian(p[..., :2] * std, sig, p[..., 4])
+        params_m = torch.cat([path.transpose(0, 1) * std + mean, cov[..., 2:]], dim=-1)
     else:
         params_m = torch.cat([p[..., :2] * std + mean, sig, p[..., 4:5]], dim=-1)
     out = default_params(b, n, pred, batch.pos)
-    out[wb, wi] = params_m.transpose(0, 1)
+    out[wb, wi] = params_m
     traj = torch.zeros(b, n, pred, 2, dtype=batch.pos.dtype, device=batch.pos.device)
     traj[wb, wi] = (path * std + mean).transpose(0, 1)
     # agents not present at the last observed step are not predicted (they keep the defaults)
@@ -370,27 +423,6 @@ def default_params(b: int, n: int, pred: int, like: torch.Tensor) -> torch.Tenso
     return out
 
 
-def cumulative_gaussian(mu_d: torch.Tensor, sig_d: torch.Tensor, rho_d: torch.Tensor) -> torch.Tensor:
-    """Per-step displacement Gaussians over time axis 0 ([P, R, ...]) -> Gaussians of the summed displacement after
-    each step (independent steps: means and covariances add) [P, R, 5]."""
-    cxx = torch.cumsum(sig_d[..., 0] ** 2, dim=0)
-    cyy = torch.cumsum(sig_d[..., 1] ** 2, dim=0)
-    cxy = torch.cumsum(rho_d * sig_d[..., 0] * sig_d[..., 1], dim=0)
-    sx, sy = torch.sqrt(cxx), torch.sqrt(cyy)
-    rho = (cxy / (sx * sy)).clamp(-0.999, 0.999)
-    return torch.stack([torch.cumsum(mu_d[..., 0], 0), torch.cumsum(mu_d[..., 1], 0), sx, sy, rho], dim=-1)
-
-
-def bivariate_nll(params: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
-    """Negative log-likelihood (nats) of points xy [..., 2] under bivariate Gaussians params [..., 5]."""
-    dx = (xy[..., 0] - params[..., 0]) / params[..., 2]
-    dy = (xy[..., 1] - params[..., 1]) / params[..., 3]
-    rho = params[..., 4]
-    one_m = torch.clamp(1 - rho**2, min=1e-6)
-    z = (dx**2 + dy**2 - 2 * rho * dx * dy) / one_m
-    return 0.5 * z + torch.log(2 * torch.pi * params[..., 2] * params[..., 3] * torch.sqrt(one_m))
-
-
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
                         slow_speed: float = 0.1, slow_weight: float = 0.2, hz: float = 15.0) -> torch.Tensor:
@@ -400,11 +432,10 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     below (RRNN-Vel); only agents present in at least 50% of the observed steps count.
     """
     t = batch.pos.shape[2]
-    n = batch.types.shape[1]
-    gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot)
-    raw, _ = gi.run(net)  # [T-1, Nn, 5]
-    p = gaussian_params(raw)
-    wb, wi = node_index(gi.plan, n)
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot, net.impl)
+    raw, _ = gi.run(net)  # [T-1, Rn, 5]
+    rows, wb, wi = node_index(gi.plan)
+    p = gaussian_params(raw[:, rows])
     x_m = batch.pos[wb, wi].transpose(0, 1)  # [T, Nn, 2]
     present = batch.mask[wb, wi].transpose(0, 1)  # [T, Nn]
     counted = batch.mask[wb, wi, : batch.obs_len].float().mean(dim=1) >= 0.5  # [Nn]
@@ -418,3 +449,134 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
         nll = bivariate_nll(p, x[1:])
         weight = valid.to(p.dtype)
     return (nll * weight).sum() / valid.sum().clamp(min=1)
+
+
+# --- the zoo models ------------------------------------------------------------------------------------------
+
+
+def training_types(train: Any, max_windows: int = 20000) -> dict[str, int]:
+    """Row counts of the non-controlled agent types in (up to `max_windows` of) the training windows."""
+    sub = train.limit(max_windows, seed=0)
+    rows = sub.rows
+    lengths = sub.row_end - sub.row_start
+    if not len(lengths) or int(lengths.sum()) == 0:
+        return {}
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    ridx = np.arange(int(lengths.sum()), dtype=np.int64) - first + np.repeat(sub.row_start, lengths)
+    t = rows.types[ridx][~rows.controlled[ridx]]
+    counts = np.bincount(t, minlength=len(AGENT_TYPES))
+    return {AGENT_TYPES[i]: int(c) for i, c in enumerate(counts) if c > 0}
+
+
+def repeat_batch(batch: Batch, k: int) -> Batch:
+    """The batch with its windows repeated k times (window index r * B + b), for k samples in one pass."""
+    kw = {}
+    for name, v in batch.__dict__.items():
+        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == batch.size:
+            kw[name] = v.repeat(k, *([1] * (v.dim() - 1)))
+        elif isinstance(v, list):
+            kw[name] = v * k
+        else:
+            kw[name] = v
+    return Batch(**kw)
+
+
+class _ResponseRNNModel(TorchTrajectoryModel):
+    """ResponseRNN as a zoo model; subclasses fix the output variant (positions or velocities)."""
+
+    velocity: ClassVar[bool] = False
+    default_config: ClassVar[dict[str, Any]] = {
+        "embed": 64,  # ReLU embeddings of edge inputs and node inputs
+        "edge_hidden": 128,  # edge LSTM size
+        "node_hidden": 64,  # node LSTM size
+        "att_dim": 64,  # attention dimension d_e
+        "radius": 0.0,  # spatial edges only between agents closer than this (metres); 0 = every pair
+        "types": [],  # node types (schema names); [] = the types of the training windows
+        "fallback_type": "",  # type used for unseen types; "" = the most frequent training type
+        "zero_robot": False,  # ablation: the robot's planned-position input is zeroed (edges to it get 0 offsets)
+        "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
+        "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
+        "slow_weight": 0.2,  # ... weigh this much
+    }
+
+    def _types(self) -> tuple[list[str], str]:
+        types = list(self.config["types"]) or list(self.extra.get("types", [])) or ["pedestrian"]
+        unknown = [t for t in types if t not in AGENT_TYPES]
+        if unknown:
+            raise TrajkitError(f"model {self.name!r}: unknown agent type(s) {unknown}; known: {', '.join(AGENT_TYPES)}")
+        fb = self.config["fallback_type"] or self.extra.get("fallback_type") or types[0]
+        if fb not in types:
+            raise TrajkitError(f"model {self.name!r}: fallback_type {fb!r} is not one of its types {types}")
+        return types, fb
+
+    def build(self) -> torch.nn.Module:
+        types, fb = self._types()
+        self._lookup = type_lookup(types, fb)
+        c = self.config
+        return ResponseRNNNet(len(types), int(c["embed"]), int(c["edge_hidden"]), int(c["node_hidden"]),
+                              int(c["att_dim"]), velocity=self.velocity, impl=str(c["impl"]))
+
+    def prepare(self, train: Any) -> None:
+        """Take the node types (and the fallback for unseen ones) from the training windows; rebuild the network."""
+        counts = training_types(train)
+        if not self.config["types"]:
+            self.extra["types"] = [t for t in AGENT_TYPES if t in counts] or ["pedestrian"]
+        types = list(self.config["types"]) or self.extra["types"]
+        seen = {t: counts.get(t, 0) for t in types}
+        self.extra["fallback_type"] = max(seen, key=lambda t: (seen[t], -types.index(t)))
+        self.extra["type_counts"] = counts
+        self.net = self.build()
+        self.net.to(self.device)
+
+    def load_state(self, state: dict[str, torch.Tensor], source: str) -> None:
+        self.net = self.build()  # the types live in `extra`, which load sets before the weights
+        self.net.to(self.device)
+        super().load_state(state, source)
+
+    @property
+    def _radius(self) -> float | None:
+        r = float(self.config["radius"])
+        return r if r > 0 else None
+
+    def _args(self) -> dict[str, Any]:
+        return {"lookup": self._lookup, "mean": self.mean_t, "std": self.std_t, "radius": self._radius,
+                "zero_robot": bool(self.config["zero_robot"])}
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """Teacher-forced NLL over every step of the window (see teacher_forced_loss)."""
+        return teacher_forced_loss(self.net, batch, **self._args(), slow_speed=float(self.config["slow_speed"]),
+                                   slow_weight=float(self.config["slow_weight"]))
+
+    @torch.inference_mode()
+    def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
+        """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
+        self.net.eval()
+        batch = batch.to(self.device).with_robot_future(robot_future)
+        params, _ = rollout(self.net, batch, **self._args())
+        return Prediction(params=params)
+
+    @torch.inference_mode()
+    def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
+               ) -> torch.Tensor:
+        """k roll-outs per window, each feeding back a draw from the predicted Gaussian: [k, B, N, P, 2] metres."""
+        self.net.eval()
+        batch = batch.to(self.device).with_robot_future(robot_future)
+        g = torch.Generator().manual_seed(seed)
+        _, traj = rollout(self.net, repeat_batch(batch, k), **self._args(), sample=True, generator=g)
+        return traj.view(k, batch.size, *traj.shape[1:])
+
+
+@zoo.register("rrnn_vel")
+class RRNNVel(_ResponseRNNModel):
+    """ResponseRNN predicting velocities (per-step displacements); speed-weighted NLL."""
+
+    display_name = "RRNN-Vel"
+    velocity = True
+
+
+@zoo.register("rrnn_pos")
+class RRNNPos(_ResponseRNNModel):
+    """ResponseRNN predicting positions; NLL of positions."""
+
+    display_name = "RRNN-Pos"
+    velocity = False

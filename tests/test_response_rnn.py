@@ -1,0 +1,199 @@
+"""ResponseRNN: the vectorised graph equals a plain per-edge computation, it learns to respond to the robot's path,
+its weights round-trip through save/load, and training lowers its loss."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from trajkit import zoo
+from trajkit.batch import TYPE_INDEX, Batch
+from trajkit.models import grouped
+from trajkit.models.response_rnn import RRNNPos, RRNNVel, gaussian_params
+from trajkit.scenes import avoidance_batch, crowd_batch, straight_path
+
+torch.set_num_threads(1)
+TYPES = ["pedestrian", "biker", "car"]
+
+
+# --- a plain per-edge reference: Python loops over windows, steps, nodes and edges, one vector at a time ----------
+
+
+def _lstm(x, h, c, w_ih, w_hh, b):
+    """One LSTM cell on vectors, gate order (i, f, o, g) like trajkit.models.grouped."""
+    hdim = h.shape[0]
+    z = x @ w_ih + h @ w_hh + b
+    i, f, o = torch.sigmoid(z[:hdim]), torch.sigmoid(z[hdim : 2 * hdim]), torch.sigmoid(z[2 * hdim : 3 * hdim])
+    g = torch.tanh(z[3 * hdim :])
+    c = f * c + i * g
+    return o * torch.tanh(c), c
+
+
+def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[int, int], torch.Tensor]:
+    """Raw outputs per (window, agent): [steps, 5], computed edge by edge with the model's weights.
+
+    teacher=True: every step t = 0..T-2 uses the true positions (the training pass); else the observed steps, then
+    the predicted means fed back with the robot's plan (the prediction pass), outputs from step obs_len - 1 on.
+    """
+    net = model.net
+    k = net.n_types
+    slot = model._lookup
+    mean, std = model.mean_t, model.std_t
+    radius = model._radius
+    zero_robot = bool(model.config["zero_robot"])
+    obs, t_len = batch.obs_len, batch.pos.shape[2]
+    he, hn, d_e = net.edge_hidden, net.node_hidden, net.att_dim
+    p_edge = net.edge_cell
+    out: dict[tuple[int, int], list[torch.Tensor]] = {}
+    for b in range(batch.size):
+        n = batch.pos.shape[1]
+        typ = [int(slot[batch.types[b, i]]) for i in range(n)]
+        x = {}  # (agent, t) -> standardised position
+        xm = {}  # metres, for the radius
+
+        def present(i, t):
+            if teacher or t < obs:
+                return bool(batch.mask[b, i, t])
+            return bool(batch.mask[b, i, obs - 1])
+
+        def robot_present(t):
+            return bool(batch.robot_mask[b, min(t, obs - 1) + 1]) if not teacher else bool(batch.robot_mask[b, t + 1])
+
+        def robot_x(t):
+            return (batch.robot_pos[b, t + 1] - mean) / std, batch.robot_pos[b, t + 1]
+
+        def close(i, j, t):
+            if radius is None:
+                return True
+            tt = t if (teacher or t < obs) else obs - 1
+            pi = batch.pos[b, i, tt]
+            pj = batch.robot_pos[b, tt + 1] if j == "robot" else batch.pos[b, j, tt]
+            return float(torch.linalg.vector_norm(pj - pi)) <= radius
+
+        for i in range(n):
+            for t in range(obs if not teacher else t_len):
+                x[i, t] = (batch.pos[b, i, t] - mean) / std
+                xm[i, t] = batch.pos[b, i, t]
+        h_e: dict = {}
+        c_e: dict = {}
+        h_n: dict = {}
+        c_n: dict = {}
+        zero_e, zero_n = torch.zeros(he), torch.zeros(hn)
+        steps = t_len - 1
+        for t in range(steps):
+            r_x, _ = robot_x(t)
+            active = [i for i in range(n) if present(i, t) and batch.mask[b, i, : (t_len - 1 if teacher else obs)].any()]
+            new_e = {}
+            for i in active:
+                ki = typ[i]
+                # temporal edge: displacement since t - 1 (zero when absent then)
+                ok_prev = t > 0 and (present(i, t - 1) or (not teacher and t >= obs))
+                disp = x[i, t] - x[i, t - 1] if ok_prev else torch.zeros(2)
+                g = k * (k + 1) + ki
+                emb = torch.relu(disp @ net.edge_embed.weight[g] + net.edge_embed.bias[g])
+                new_e[i, "t"] = _lstm(emb, h_e.get((i, "t"), zero_e), c_e.get((i, "t"), zero_e),
+                                      p_edge.w_ih[g], p_edge.w_hh[g], p_edge.bias[g])
+                targets = [j for j in active if j != i]
+                if robot_present(t):
+                    targets.append("robot")
+                for j in targets:
+                    if not close(i, j, t):
+                        continue
+                    if j == "robot":
+                        off = (r_x - x[i, t]) * (0.0 if zero_robot else 1.0)
+                        g = ki * (k + 1) + k
+                    else:
+                        off = x[j, t] - x[i, t]
+                        g = ki * (k + 1) + typ[j]
+                    emb = torch.relu(off @ net.edge_embed.weight[g] + net.edge_embed.bias[g])
+                    new_e[i, j] = _lstm(emb, h_e.get((i, j), zero_e), c_e.get((i, j), zero_e),
+                                        p_edge.w_ih[g], p_edge.w_hh[g], p_edge.bias[g])
+            for key, (h, c) in new_e.items():
+                h_e[key], c_e[key] = h, c
+            for i in active:
+                ki = typ[i]
+                ht = h_e[i, "t"]
+                nbrs = [key for key in new_e if key[0] == i and key[1] != "t"]
+                if nbrs:
+                    q = ht @ net.att_temporal
+                    m = len(nbrs)
+                    scores = torch.stack([(h_e[key] @ net.att_spatial) @ q for key in nbrs]) * m / math.sqrt(d_e)
+                    w = torch.softmax(scores, dim=0)
+                    att = sum(w[a] * h_e[key] for a, key in enumerate(nbrs))
+                else:
+                    att = torch.zeros(he)
+                e1 = torch.relu(x[i, t] @ net.node_embed_x.weight[ki] + net.node_embed_x.bias[ki])
+                e2 = torch.relu(torch.cat([ht, att]) @ net.node_embed_h.weight[ki] + net.node_embed_h.bias[ki])
+                h_n[i], c_n[i] = _lstm(torch.cat([e1, e2]), h_n.get(i, zero_n), c_n.get(i, zero_n),
+                                       net.node_cell.w_ih[ki], net.node_cell.w_hh[ki], net.node_cell.bias[ki])
+                raw = h_n[i] @ net.head.weight[ki] + net.head.bias[ki]
+                if teacher or t >= obs - 1:
+                    out.setdefault((b, i), []).append(raw)
+                if not teacher and t >= obs - 1:
+                    x[i, t + 1] = (x[i, t] + raw[:2]) if net.velocity else raw[:2]
+    return {key: torch.stack(v) for key, v in out.items()}
+
+
+def _mixed_batch() -> Batch:
+    """Two windows, four agent slots: mixed and unseen types, gaps, a padding slot, one window without robot."""
+    b = crowd_batch(2, 4, 5, 3, types=("pedestrian", "biker", "cow", "car"), gaps=True, extent=6.0, seed=3)
+    b.mask[1, 3] = False  # a padding slot
+    b.pos[1, 3] = 0
+    b.mask[0, 2, 4] = False  # leaves right at the last observed step
+    b.mask[0, 1, :3] = False  # appears mid-window
+    b.robot_mask[1] = False  # window 1 has no robot
+    b.robot_pos[1] = 0
+    b.types[1, 3] = TYPE_INDEX["pedestrian"]
+    return b
+
+
+def _model(cls, **config):
+    torch.manual_seed(0)
+    m = cls({"types": TYPES, "fallback_type": "pedestrian", "embed": 16, "edge_hidden": 24, "node_hidden": 12,
+             "att_dim": 8, **config})
+    m.stats = {"mean": [0.5, -0.3], "std": [2.0, 1.5]}
+    return m
+
+
+@pytest.mark.parametrize("cls", [RRNNPos, RRNNVel])
+@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded"])
+def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
+    if config == "padded":  # force the padded layout (one bmm per step) rather than the sorted one
+        monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
+        config = {}
+    model = _model(cls, **config)
+    batch = _mixed_batch()
+    with torch.no_grad():
+        ref = reference_rollout(model, batch)
+        pred = model.predict(batch).params
+        std, mean = model.std_t, model.mean_t
+        for (b, i), raw in ref.items():
+            if not batch.mask[b, i, batch.obs_len - 1]:
+                continue
+            p = gaussian_params(raw)
+            if cls.velocity:
+                last = batch.pos[b, i, batch.obs_len - 1]
+                mu = last + torch.cumsum(p[:, :2] * std, dim=0)
+                sx = torch.sqrt(torch.cumsum((p[:, 2] * std[0]) ** 2, 0))
+                sy = torch.sqrt(torch.cumsum((p[:, 3] * std[1]) ** 2, 0))
+                cxy = torch.cumsum(p[:, 4] * p[:, 2] * p[:, 3] * std[0] * std[1], 0)
+                expect = torch.stack([mu[:, 0], mu[:, 1], sx, sy, cxy / (sx * sy)], dim=1)
+            else:
+                expect = torch.cat([p[:, :2] * std + mean, p[:, 2:4] * std, p[:, 4:]], dim=1)
+            torch.testing.assert_close(pred[b, i], expect, atol=1e-5, rtol=1e-5)
+        # the training pass (teacher forcing over the whole window) too
+        ref_t = reference_rollout(model, batch, teacher=True)
+        from trajkit.models import grouped
+from trajkit.models.response_rnn import batch_graph, node_index
+
+        gi = batch_graph(batch, model._lookup, model.net.n_types, model.mean_t, model.std_t, batch.pos.shape[2] - 1,
+                         model._radius, bool(model.config["zero_robot"]), model.net.impl)
+        raw, _ = gi.run(model.net)
+        rows, wb, wi = node_index(gi.plan)
+        for r, b, i in zip(rows.tolist(), wb.tolist(), wi.tolist(), strict=True):
+            got = raw[:, r]
+            want = ref_t[b, i]
+            present = batch.mask[b, i, :-1]
+            torch.testing.assert_close(got[present], want, atol=1e-5, rtol=1e-5)
