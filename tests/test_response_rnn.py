@@ -11,8 +11,8 @@ import torch
 from trajkit import zoo
 from trajkit.batch import TYPE_INDEX, Batch
 from trajkit.models import grouped
-from trajkit.models.response_rnn import RRNNPos, RRNNVel, gaussian_params
-from trajkit.scenes import avoidance_batch, crowd_batch, straight_path
+from trajkit.models.response_rnn import RRNNPos, RRNNVel, batch_graph, gaussian_params, node_index
+from trajkit.scenes import crowd_batch
 
 torch.set_num_threads(1)
 TYPES = ["pedestrian", "biker", "car"]
@@ -53,18 +53,18 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
         x = {}  # (agent, t) -> standardised position
         xm = {}  # metres, for the radius
 
-        def present(i, t):
+        def present(i, t, b=b):
             if teacher or t < obs:
                 return bool(batch.mask[b, i, t])
             return bool(batch.mask[b, i, obs - 1])
 
-        def robot_present(t):
-            return bool(batch.robot_mask[b, min(t, obs - 1) + 1]) if not teacher else bool(batch.robot_mask[b, t + 1])
+        def robot_present(t, b=b):
+            return bool(batch.robot_mask[b, (t if teacher else min(t, obs - 1)) + 1])
 
-        def robot_x(t):
+        def robot_x(t, b=b):
             return (batch.robot_pos[b, t + 1] - mean) / std, batch.robot_pos[b, t + 1]
 
-        def close(i, j, t):
+        def close(i, j, t, b=b):
             if radius is None:
                 return True
             tt = t if (teacher or t < obs) else obs - 1
@@ -84,7 +84,8 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
         steps = t_len - 1
         for t in range(steps):
             r_x, _ = robot_x(t)
-            active = [i for i in range(n) if present(i, t) and batch.mask[b, i, : (t_len - 1 if teacher else obs)].any()]
+            ever = t_len - 1 if teacher else obs
+            active = [i for i in range(n) if present(i, t) and batch.mask[b, i, :ever].any()]
             new_e = {}
             for i in active:
                 ki = typ[i]
@@ -185,9 +186,6 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
             torch.testing.assert_close(pred[b, i], expect, atol=1e-5, rtol=1e-5)
         # the training pass (teacher forcing over the whole window) too
         ref_t = reference_rollout(model, batch, teacher=True)
-        from trajkit.models import grouped
-from trajkit.models.response_rnn import batch_graph, node_index
-
         gi = batch_graph(batch, model._lookup, model.net.n_types, model.mean_t, model.std_t, batch.pos.shape[2] - 1,
                          model._radius, bool(model.config["zero_robot"]), model.net.impl)
         raw, _ = gi.run(model.net)
@@ -197,3 +195,137 @@ from trajkit.models.response_rnn import batch_graph, node_index
             want = ref_t[b, i]
             present = batch.mask[b, i, :-1]
             torch.testing.assert_close(got[present], want, atol=1e-5, rtol=1e-5)
+
+
+# --- training on simulated robot passes: response to the robot's path, ablation, save/load ----------------------
+
+OBS, PRED = 6, 6
+SMALL = {"embed": 32, "edge_hidden": 48, "node_hidden": 32, "att_dim": 16}
+
+
+@pytest.fixture(scope="module")
+def avoid_splits():
+    from trajkit.scenes import avoidance_tracks
+    from trajkit.stages import StageSettings, build_table
+    from trajkit.windows import WindowSpec, build_windows, split_windows
+
+    table = build_table(avoidance_tracks(120, 3, seed=0), StageSettings(), {"source": "tests/test_response_rnn.py"})
+    return split_windows(build_windows([table], WindowSpec(OBS, PRED, stride=3)))
+
+
+def _fit(name: str, splits, epochs: int = 6, **config):
+    from trajkit.training import TrainConfig
+
+    model = zoo.get(name)({**SMALL, **config})
+    model.fit(splits.train, splits.val, TrainConfig(epochs=epochs, batch_size=32, patience=epochs, seed=0))
+    return model
+
+
+@pytest.fixture(scope="module")
+def trained_vel(avoid_splits):
+    return _fit("rrnn_vel", avoid_splits)
+
+
+@pytest.fixture(scope="module")
+def trained_ablation(avoid_splits):
+    return _fit("rrnn_vel", avoid_splits, zero_robot=True)
+
+
+def _two_futures(b: int = 48, seed: int = 5):
+    """Windows where the robot heads for the group, then either turns left or right by 60 degrees; the true
+    agent paths under each future (simulated), and both futures."""
+    import numpy as np
+
+    from trajkit.scenes import _batch, simulate_avoidance
+
+    rng = np.random.default_rng(seed)
+    agents = rng.uniform(-1.0, 1.0, (b, 3, 2))
+    ang = rng.uniform(-np.pi, np.pi, b)
+    u = np.stack([np.cos(ang), np.sin(ang)], -1)
+    v = 1.5 / 15.0
+    past = -u[:, None] * (1.8 + v * np.arange(OBS - 1, -1, -1)[None, :, None])  # ends 1.8 m before the centre
+    futures = []
+    for turn in (np.pi / 3, -np.pi / 3):
+        c, s = np.cos(turn), np.sin(turn)
+        w = np.stack([c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1]], -1)
+        futures.append(past[:, -1:] + w[:, None] * v * np.arange(1, PRED + 1)[None, :, None])
+    truths = [simulate_avoidance(agents, np.concatenate([past, f], axis=1)) for f in futures]
+    robot = np.concatenate([past, futures[0]], axis=1)
+    types = np.full((b, 3), TYPE_INDEX["pedestrian"])
+    batch = _batch(truths[0], np.ones((b, 3, OBS + PRED), bool), types, robot, np.ones((b, OBS + PRED), bool), OBS,
+                   PRED)
+    return batch, [torch.tensor(f, dtype=torch.float32) for f in futures], [torch.tensor(t) for t in truths]
+
+
+def test_response_follows_the_robot_path(trained_vel):
+    batch, futures, truths = _two_futures()
+    pred = [trained_vel.predict(batch, robot_future=f).mean[:, :, -1] for f in futures]
+    d_pred = (pred[0] - pred[1]).reshape(-1, 2).double()
+    d_true = (truths[0][:, :, -1] - truths[1][:, :, -1]).reshape(-1, 2)
+    strong = torch.linalg.vector_norm(d_true, dim=1) > 0.05  # agents whose true response differs noticeably
+    assert strong.sum() >= 20
+    cos = torch.nn.functional.cosine_similarity(d_pred[strong], d_true[strong], dim=1)
+    ratio = torch.linalg.vector_norm(d_pred[strong], dim=1) / torch.linalg.vector_norm(d_true[strong], dim=1)
+    assert cos.mean() > 0.5, f"predicted responses point the wrong way (mean cosine {cos.mean():.2f})"
+    assert ratio.median() > 0.3, f"predicted responses too weak (median ratio {ratio.median():.2f})"
+
+
+def test_ablation_ignores_robot_path_and_is_worse(trained_vel, trained_ablation, avoid_splits):
+    batch, futures, _ = _two_futures()
+    a = trained_ablation.predict(batch, robot_future=futures[0]).params
+    b = trained_ablation.predict(batch, robot_future=futures[1]).params
+    torch.testing.assert_close(a, b)  # the robot's plan cannot reach the ablated model
+
+    test = avoid_splits.test.batch(range(len(avoid_splits.test)))
+
+    def ade(model):
+        err = torch.linalg.vector_norm(model.predict(test).mean - test.pos[:, :, OBS:], dim=-1)
+        sel = test.target[..., None] & test.mask[:, :, OBS:]
+        return float(err[sel].mean())
+
+    assert ade(trained_vel) < ade(trained_ablation)
+
+
+def test_training_lowers_the_loss(trained_vel):
+    losses = [h["train_loss"] for h in trained_vel.history]
+    assert losses[-1] < losses[0]
+    assert trained_vel.extra["types"] == ["pedestrian"]
+
+
+def test_save_load_round_trip_and_unseen_type(trained_vel, tmp_path):
+    batch, futures, _ = _two_futures(8)
+    trained_vel.save(tmp_path / "m")
+    loaded = zoo.load(tmp_path / "m")
+    assert type(loaded) is RRNNVel and loaded.extra["fallback_type"] == "pedestrian"
+    torch.testing.assert_close(loaded.predict(batch, futures[1]).params, trained_vel.predict(batch, futures[1]).params,
+                               rtol=0, atol=0)
+    with pytest.raises(Exception, match="rrnn_vel"):
+        RRNNPos.load(tmp_path / "m")
+    # a type never seen in training uses the fallback type's RNNs
+    cows = Batch(**{**batch.__dict__, "types": torch.full_like(batch.types, TYPE_INDEX["cow"])})
+    torch.testing.assert_close(loaded.predict(cows).params, loaded.predict(batch).params, rtol=0, atol=0)
+
+
+def test_sampling_is_seeded_and_follows_the_mean(trained_vel):
+    batch, _, _ = _two_futures(8)
+    s1 = trained_vel.sample(batch, 20, seed=1)
+    s2 = trained_vel.sample(batch, 20, seed=1)
+    assert s1.shape == (20, 8, 3, PRED, 2)
+    torch.testing.assert_close(s1, s2, rtol=0, atol=0)
+    spread = torch.linalg.vector_norm(s1.mean(0) - trained_vel.predict(batch).mean, dim=-1).mean()
+    assert spread < 0.3
+
+
+def test_short_training_on_mixed_types_with_robot():
+    from tests.helpers_tables import synthetic_table
+    from trajkit.training import TrainConfig
+    from trajkit.windows import WindowSpec, build_windows, split_windows
+
+    splits = split_windows(build_windows([synthetic_table(n_agents=4, duration_s=30.0, robot=True)],
+                                         WindowSpec(8, 4, stride=4)))
+    model = zoo.get("rrnn_pos")({**SMALL, "radius": 8.0})
+    hist = model.fit(splits.train, splits.val, TrainConfig(epochs=3, batch_size=16, patience=3, seed=0))
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert model.extra["types"] == ["pedestrian", "biker", "skater"]
+    pred = model.predict(splits.test.batch(range(min(8, len(splits.test)))))
+    assert torch.isfinite(pred.params).all()

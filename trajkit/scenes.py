@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import pandas as pd
 import torch
 
 from trajkit.batch import TYPE_INDEX, Batch
@@ -43,33 +44,68 @@ def crowd_batch(b: int, n: int, obs_len: int, pred_len: int, types: Sequence[str
     return _batch(pos * mask[..., None], mask, np.broadcast_to(type_ids, (b, n)), rp, rm, obs_len, pred_len)
 
 
-def avoidance_batch(b: int, n: int, obs_len: int, pred_len: int, seed: int = 0, push: float = 1.5,
-                    robot_speed: float = 1.5) -> Batch:
-    """Agents that stand still except when a robot comes close: each step they move away from the robot's next
-    position, faster the closer it is (speed push * exp(-d / 1.5 m), m/s). The robot drives straight through the
-    scene towards a random point near the agents, so the response depends on the robot's planned path."""
-    rng = np.random.default_rng(seed)
-    t_len = obs_len + pred_len
+def simulate_avoidance(agents: np.ndarray, robot: np.ndarray, push: float = 1.5) -> np.ndarray:
+    """Agents starting at `agents` [B, N, 2] that stand still except when the robot (path `robot` [B, T, 2]) comes
+    close: at each 15 Hz step they move away from the robot's next position (response_step). -> [B, N, T, 2]."""
+    t_len = robot.shape[1]
     dt = 1.0 / GRID_HZ
-    agents = rng.uniform(-2.0, 2.0, (b, n, 2))
-    aim = rng.uniform(-1.5, 1.5, (b, 2))
-    angle = rng.uniform(-np.pi, np.pi, b)
-    u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-    robot = aim[:, None] - u[:, None] * robot_speed * dt * (obs_len + 2) + u[:, None] * robot_speed * dt * np.arange(
-        t_len)[None, :, None]
-    pos = np.zeros((b, n, t_len, 2))
-    cur = agents.copy()
+    pos = np.zeros((*agents.shape[:2], t_len, 2))
+    cur = agents.astype(np.float64).copy()
     for t in range(t_len):
         pos[:, :, t] = cur
         if t + 1 < t_len:
             cur = cur + response_step(cur, robot[:, t + 1], push) * dt
-    mask = np.ones((b, n, t_len), bool)
+    return pos
+
+
+def crossing_paths(b: int, t_len: int, rng: np.random.Generator, speed: float = 1.5, lead: int = 12) -> np.ndarray:
+    """Straight robot paths [b, t_len, 2] in random directions that pass a random point near the origin `lead`
+    steps after the start."""
+    aim = rng.uniform(-1.5, 1.5, (b, 2))
+    angle = rng.uniform(-np.pi, np.pi, b)
+    u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    k = np.arange(t_len)[None, :, None] - lead
+    return aim[:, None] + u[:, None] * speed * k / GRID_HZ
+
+
+def avoidance_batch(b: int, n: int, obs_len: int, pred_len: int, seed: int = 0, push: float = 1.5) -> Batch:
+    """Windows of `n` pedestrians near the origin and a robot driving straight through them (simulate_avoidance)."""
+    rng = np.random.default_rng(seed)
+    t_len = obs_len + pred_len
+    agents = rng.uniform(-2.0, 2.0, (b, n, 2))
+    robot = crossing_paths(b, t_len, rng, lead=obs_len + 2)
+    pos = simulate_avoidance(agents, robot, push)
     types = np.full((b, n), TYPE_INDEX["pedestrian"])
-    return _batch(pos, mask, types, robot, np.ones((b, t_len), bool), obs_len, pred_len)
+    return _batch(pos, np.ones((b, n, t_len), bool), types, robot, np.ones((b, t_len), bool), obs_len, pred_len)
+
+
+def avoidance_tracks(n_passes: int, n_agents: int = 3, pass_s: float = 4.0, seed: int = 0, push: float = 1.5,
+                     dataset: str = "avoid") -> pd.DataFrame:
+    """World-frame tracks (the input of stages.build_table) of `n_passes` robot passes through groups of
+    pedestrians that step away from it; each pass has new agents and is followed by 1 s without rows, so no
+    window spans two passes."""
+    rng = np.random.default_rng(seed)
+    steps = int(round(pass_s * GRID_HZ))
+    agents = rng.uniform(-2.0, 2.0, (n_passes, n_agents, 2))
+    robot = crossing_paths(n_passes, steps, rng, lead=steps // 2)
+    pos = simulate_avoidance(agents, robot, push)
+    t = np.arange(steps) / GRID_HZ
+    parts = []
+    for p in range(n_passes):
+        t0 = p * (pass_s + 1.0)
+        for a in range(n_agents):
+            parts.append(pd.DataFrame({"dataset": dataset, "scene": "passes", "agent_id": p * (n_agents + 1) + a,
+                                       "agent_type": "pedestrian", "controlled": False, "t": t0 + t,
+                                       "x": pos[p, a, :, 0], "y": pos[p, a, :, 1]}))
+        parts.append(pd.DataFrame({"dataset": dataset, "scene": "passes", "agent_id": p * (n_agents + 1) + n_agents,
+                                   "agent_type": "robot", "controlled": True, "t": t0 + t,
+                                   "x": robot[p, :, 0], "y": robot[p, :, 1]}))
+    return pd.concat(parts, ignore_index=True)
 
 
 def response_step(agents: np.ndarray, robot_next: np.ndarray, push: float = 1.5) -> np.ndarray:
-    """Velocity [B, N, 2] (m/s) of agents at `agents` [B, N, 2] stepping away from the robot's next position [B, 2]."""
+    """Velocity [B, N, 2] (m/s) of agents at `agents` [B, N, 2] stepping away from the robot's next position [B, 2]:
+    speed push * exp(-d / 1.5 m) at distance d."""
     away = agents - robot_next[:, None]
     d = np.linalg.norm(away, axis=-1, keepdims=True).clip(1e-6)
     return push * np.exp(-d / 1.5) * away / d

@@ -98,10 +98,16 @@ class GroupedLSTMCell(torch.nn.Module):
         return lstm_pointwise(gi + grouped_matmul(h, self.w_hh, groups, impl), c, self.hidden)
 
 
-def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g)."""
-    sig = torch.sigmoid(gates[:, : 3 * hidden])
-    g = torch.tanh(gates[:, 3 * hidden :])
+def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int, inplace: bool = False
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g); `inplace` (no autograd) reuses
+    the gates' memory."""
+    if inplace:
+        sig = gates[:, : 3 * hidden].sigmoid_()
+        g = gates[:, 3 * hidden :].tanh_()
+    else:
+        sig = torch.sigmoid(gates[:, : 3 * hidden])
+        g = torch.tanh(gates[:, 3 * hidden :])
     c_new = torch.addcmul(sig[:, hidden : 2 * hidden] * c, sig[:, :hidden], g)
     h_new = sig[:, 2 * hidden :] * torch.tanh(c_new)
     return h_new, c_new
@@ -176,6 +182,8 @@ class Layout:
                 return torch.bmm(xb, w_sel).view(self.n_rows, -1)
             return torch.baddbmm(add.reshape(gp, blk, -1), xb, w_sel).view(self.n_rows, -1)
         assert self.groups is not None
+        if len(self.groups.bounds) == 1:  # one group: a plain matmul
+            return x @ w_sel[0] if add is None else torch.addmm(add, x, w_sel[0])
         out = grouped_matmul(x, w_sel, self.groups, self.impl)
         return out if add is None else out + add
 

@@ -178,20 +178,27 @@ class ResponseRNNNet(torch.nn.Module):
         self.head = GroupedLinear(n_types, node_hidden, 5)
 
     def _weights(self, bank: Layout, node: Layout) -> tuple[torch.Tensor, ...]:
-        """The present groups' weights (and the attention's bilinear form A = W_t W_s^T / sqrt(d_e)).
+        """The present groups' weights, each with its bias appended as an extra input row (the inputs get a ones
+        column, so a step is one matmul with no separate bias pass), and the attention's bilinear form
+        A = W_t W_s^T / sqrt(d_e).
 
         Without autograd they are cached per set of present groups, and recomputed when any parameter changed
         (its version counter moved), so repeated predictions do not copy weights again."""
         key = None
         if not torch.is_grad_enabled():
-            key = (bank.key(), node.key(), tuple(p._version for p in self.parameters()),
-                   tuple(p.data_ptr() for p in self.parameters()))
-            hit = getattr(self, "_weight_cache", {}).get(key)
+            try:
+                key = (bank.key(), node.key(), tuple(p._version for p in self.parameters()),
+                       tuple(p.data_ptr() for p in self.parameters()))
+            except RuntimeError:  # parameters created under inference_mode have no version counter
+                key = None
+            hit = getattr(self, "_weight_cache", {}).get(key) if key is not None else None
             if hit is not None:
                 return hit
-        out = (bank.select(self.edge_cell.w_ih), bank.select(self.edge_cell.w_hh),
-               node.select(torch.cat([self.node_cell.w_ih, self.node_cell.w_hh], dim=1)),
-               node.select(self.node_embed_h.weight), node.select(self.head.weight),
+        ec, nc = self.edge_cell, self.node_cell
+        out = (bank.select(_augment(torch.cat([ec.w_ih, ec.w_hh], dim=1), ec.bias)),
+               node.select(_augment(torch.cat([nc.w_ih, nc.w_hh], dim=1), nc.bias)),
+               node.select(_augment(self.node_embed_h.weight, self.node_embed_h.bias)),
+               node.select(self.head.weight),
                (self.att_temporal @ self.att_spatial.T) * (1.0 / math.sqrt(self.att_dim)))
         if key is not None:
             self._weight_cache = {key: out}  # one entry: the latest graph's
@@ -213,13 +220,15 @@ class ResponseRNNNet(torch.nn.Module):
         bank, node = plan.bank, plan.node
         he, hn = self.edge_hidden, self.node_hidden
         rb, rn = bank.n_rows, node.n_rows
-        w_ih, w_hh, n_w, nh_w, hd_w, att = self._weights(bank, node)
-        # per-row biases and small weights, once per pass
+        w_e, w_n, w_nh, hd_w, att = self._weights(bank, node)
+        ones_e = _ones(rb, w_e.shape[1] - self.edge_cell.w_ih.shape[1] - he, pos)
+        ones_n = _ones(rn, w_n.shape[1] - self.node_cell.w_ih.shape[1] - hn, pos)
+        ones_nh = _ones(rn, w_nh.shape[1] - 2 * he, pos)
+        # per-row weights of the 2-wide embeddings, once per pass
         ew_in, eb_in = bank.rows_of(self.edge_embed.weight), bank.rows_of(self.edge_embed.bias)
-        b_e = bank.rows_of(self.edge_cell.bias)
         nx_w, nx_b = node.rows_of(self.node_embed_x.weight), node.rows_of(self.node_embed_x.bias)
-        nh_b, n_b, hd_b = node.rows_of(self.node_embed_h.bias), node.rows_of(self.node_cell.bias), node.rows_of(
-            self.head.bias)
+        hd_b = node.rows_of(self.head.bias)
+        inplace = not torch.is_grad_enabled()
 
         def head(h: torch.Tensor) -> torch.Tensor:
             """Output layer of each node's type: h [Rn, Hn] or [T, Rn, Hn] -> [..., 5]."""
@@ -236,7 +245,7 @@ class ResponseRNNNet(torch.nn.Module):
         both = torch.cat([pos, prev], dim=1)  # [T0, 2(S+1), 2]
         in_a, in_b = plan.in_a, plan.in_b
         e_in = (both[:, in_a] - both[:, in_b]) * in_keep[..., None]
-        e_gi = bank.mm_time(torch.relu(_tiny(e_in, ew_in, eb_in)), w_ih, b_e)  # [T0, Rb, 4He]
+        emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
         emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
@@ -247,9 +256,9 @@ class ResponseRNNNet(torch.nn.Module):
         full_n = (act_nodes | ~node.real).all(dim=1).tolist()
         some_nbr = (a_nbr.any(dim=-1) | ~act_nodes).all(dim=1).tolist()
 
-        def step(gates_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
+        def step(emb_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
             h_e, c_e, h_n, c_n = state
-            h1, c1 = lstm_pointwise(bank.mm(h_e, w_hh, gates_e), c_e, he)
+            h1, c1 = lstm_pointwise(bank.mm(torch.cat([emb_e, h_e, ones_e], dim=1), w_e), c_e, he, inplace)
             if full_e[t]:
                 h_e, c_e = h1, c1
             else:
@@ -264,8 +273,8 @@ class ResponseRNNNet(torch.nn.Module):
             if not some_nbr[t]:
                 w = w * a_f[t]
             attended = torch.bmm(w[:, None], vals).squeeze(1)
-            emb_h = torch.relu(node.mm(torch.cat([h_t, attended], dim=1), nh_w, nh_b))
-            h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n], dim=1), n_w, n_b), c_n, hn)
+            emb_h = torch.relu(node.mm(torch.cat([h_t, attended, ones_nh], dim=1), w_nh))
+            h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n, ones_n], dim=1), w_n), c_n, hn, inplace)
             if full_n[t]:
                 h_n, c_n = h2, c2
             else:
@@ -276,7 +285,7 @@ class ResponseRNNNet(torch.nn.Module):
         state = [pos.new_zeros(rb, he), pos.new_zeros(rb, he), pos.new_zeros(rn, hn), pos.new_zeros(rn, hn)]
         hs: list[torch.Tensor] = []
         for t in range(t0):
-            step(e_gi[t], t, emb_x_all[t], state)
+            step(emb_e_all[t], t, emb_x_all[t], state)
             if t >= outputs_from:
                 hs.append(state[2])
         outs = [head(torch.stack(hs))] if hs else []
@@ -286,7 +295,7 @@ class ResponseRNNNet(torch.nn.Module):
             last = t0 - 1
             # persisting nodes always have a previous position during the roll-out: displacements are valid
             keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None]
-            keep_all = bool((keep_in == 1).all() | ~bank.real.any())
+            keep_all = bool(((keep_in[:, 0] == 1) | ~bank.real).all())
             out = outs[0][-1] if outs else head(state[2])
             p_prev = pos[last]
             x_prev = p_prev[plan.node_slot]
@@ -298,14 +307,27 @@ class ResponseRNNNet(torch.nn.Module):
                 e_in = both[in_a] - both[in_b]
                 if not keep_all:
                     e_in = e_in * keep_in
-                gi = bank.mm(torch.relu(_tiny(e_in, ew_in, eb_in)), w_ih, b_e)
-                step(gi, last, torch.relu(_tiny(new, nx_w, nx_b)), state)
+                step(torch.relu(_tiny(e_in, ew_in, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
                 out = head(state[2])
                 outs.append(out[None])
                 fed.append(new)
                 p_prev, x_prev = p_cur, new
         raw = torch.cat(outs, dim=0) if outs else pos.new_zeros(0, rn, 5)
         return raw, (torch.stack(fed) if fed else pos.new_zeros(0, rn, 2))
+
+
+def _augment(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Weights [G, I, O] and biases [G, O] -> [G, I + 1 + pad, O]: the bias as an extra input row, zero rows up to
+    a multiple of 4 (so that rows stay 16-byte aligned for torch._grouped_mm)."""
+    pad = (-(w.shape[1] + 1)) % 4
+    return torch.cat([w, b[:, None], w.new_zeros(w.shape[0], pad, w.shape[2])], dim=1)
+
+
+def _ones(rows: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    """The input columns that meet `_augment`'s extra rows: [rows, width], ones in the first column."""
+    t = like.new_zeros(rows, width)
+    t[:, 0] = 1.0
+    return t
 
 
 # --- glue between Batch objects and the network --------------------------------------------------------------

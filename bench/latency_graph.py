@@ -1,0 +1,128 @@
+"""Latency and training throughput of the graph models (ResponseRNN, Social-LSTM) on CPU.
+
+One line per case, e.g. `ResponseRNN 5 agents 20 steps: 3.1 ms median`, with the ratio against the baseline it
+names (the paper's GPU figures, or public implementations measured on this same 2-core CPU, quoted in issue 4).
+Latency: median over `--calls` predict() calls on one window (observe 20, predict 20) after warm-up, untrained
+full-size weights (latency does not depend on their values). `impl=loop` is the layout with one LSTM call per type
+pair per step (before); `impl=grouped` runs all type pairs in one call (after).
+
+    PYTHONPATH=$PWD python bench/latency_graph.py [--threads 1] [--calls 100] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+
+from trajkit import zoo
+from trajkit.scenes import crowd_batch
+
+OBS, PRED = 20, 20
+TYPES = ["pedestrian", "biker", "car"]  # + the robot: 4 types, 16 ordered type pairs
+MIXED = ("pedestrian", "biker", "car", "pedestrian", "pedestrian")
+
+
+def median_ms(fn: Callable[[], object], calls: int, warmup: int = 5) -> float:
+    """Median wall time of fn() in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts) * 1e3
+
+
+def line(label: str, ms: float, baseline: tuple[str, float] | None = None) -> str:
+    """One result line, with the speed-up against a named baseline."""
+    s = f"{label}: {ms:.2f} ms median"
+    if baseline:
+        s += f"  ({baseline[1] / ms:.1f}x faster than {baseline[0]} {baseline[1]:g} ms)"
+    return s
+
+
+def model(name: str, **config: object):
+    """An untrained full-size model of the zoo with `config` overrides."""
+    torch.manual_seed(0)
+    cfg = {"types": TYPES} if name.startswith("rrnn") else {}
+    return zoo.get(name)({**cfg, **config})
+
+
+def latency(args: argparse.Namespace) -> None:
+    """Latency cases."""
+    calls = args.calls
+    paper, srnn5, srnn50 = ("the paper (GPU)", 250.0), ("public SRNN", 41.0), ("public SRNN", 1170.0)
+    for impl in ("loop", "grouped"):
+        m = model("rrnn_vel", impl=impl)
+        for comp, types in (("pedestrians", ("pedestrian",)), ("mixed types", MIXED)):
+            b = crowd_batch(1, 5, OBS, PRED, types=types, seed=1)
+            ms = median_ms(lambda m=m, b=b: m.predict(b), calls)
+            print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper), flush=True)
+            if impl == "grouped" and comp == "pedestrians":
+                print(line("    same, vs", ms, srnn5), flush=True)
+    m = model("rrnn_vel")
+    b50 = crowd_batch(1, 50, OBS, PRED, types=MIXED, extent=20.0, seed=2)
+    n50 = max(calls // 5, 5)
+    ms = median_ms(lambda: m.predict(b50), n50, warmup=2)
+    print(line("ResponseRNN 50 agents 20 steps (full graph, mixed types)", ms, srnn50), flush=True)
+    for r in (4.0, 2.0):
+        mr = model("rrnn_vel", radius=r)
+        ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
+        print(line(f"ResponseRNN 50 agents 20 steps (radius {r:g} m, mixed types)", ms, srnn50), flush=True)
+    if "slstm" in zoo.names():
+        s = zoo.get("slstm")()
+        for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
+            b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
+            ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
+            print(line(f"SLSTM {n} agents 20 steps", ms, base), flush=True)
+            if n == 5:
+                print(line("    same, vs", ms, ("the paper's S-LSTM", 300.0)), flush=True)
+
+
+def throughput(args: argparse.Namespace) -> None:
+    """Training throughput: windows/s of loss + backward + Adam step on batches of 64 windows."""
+    names = ["rrnn_vel"] + (["slstm"] if "slstm" in zoo.names() else [])
+    for name in names:
+        for obs, pred in ((12, 8), (20, 20)):
+            m = model(name)
+            opt = torch.optim.Adam(m.net.parameters(), lr=3e-3)
+            batches = [crowd_batch(64, 8, obs, pred, types=MIXED if name != "slstm" else ("pedestrian",),
+                                   gaps=True, seed=s) for s in range(3)]
+
+            def train_step(m=m, opt=opt, batches=batches) -> None:
+                for b in batches:
+                    loss = m.loss(b)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(m.net.parameters(), 10.0)
+                    opt.step()
+
+            ms = median_ms(train_step, 3 if args.quick else 5, warmup=1)
+            wps = 64 * len(batches) / (ms / 1e3)
+            print(f"{name} training, 64 windows x 8 agents, obs {obs} + pred {pred}: {wps:.0f} windows/s", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (reported)")
+    ap.add_argument("--calls", type=int, default=100)
+    ap.add_argument("--quick", action="store_true", help="fewer calls")
+    ap.add_argument("--only", choices=["latency", "throughput"], default=None)
+    args = ap.parse_args()
+    if args.quick:
+        args.calls = min(args.calls, 20)
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU", flush=True)
+    if args.only in (None, "latency"):
+        latency(args)
+    if args.only in (None, "throughput"):
+        throughput(args)
+
+
+if __name__ == "__main__":
+    main()
