@@ -41,6 +41,7 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
     k = net.n_types
     slot = model._lookup
     mean, std = model.mean_t, model.std_t
+    vscale = model._args()["vscale"]
     radius = model._radius
     zero_robot = bool(model.config["zero_robot"])
     obs, t_len = batch.obs_len, batch.pos.shape[2]
@@ -91,7 +92,7 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
                 ki = typ[i]
                 # temporal edge: displacement since t - 1 (zero when absent then)
                 ok_prev = t > 0 and (present(i, t - 1) or (not teacher and t >= obs))
-                disp = x[i, t] - x[i, t - 1] if ok_prev else torch.zeros(2)
+                disp = (x[i, t] - x[i, t - 1]) / vscale if ok_prev else torch.zeros(2)
                 g = k * (k + 1) + ki
                 emb = torch.relu(disp @ net.edge_embed.weight[g] + net.edge_embed.bias[g])
                 new_e[i, "t"] = _lstm(emb, h_e.get((i, "t"), zero_e), c_e.get((i, "t"), zero_e),
@@ -133,7 +134,7 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
                 if teacher or t >= obs - 1:
                     out.setdefault((b, i), []).append(raw)
                 if not teacher and t >= obs - 1:
-                    x[i, t + 1] = (x[i, t] + raw[:2]) if net.velocity else raw[:2]
+                    x[i, t + 1] = (x[i, t] + raw[:2] * vscale) if net.velocity else raw[:2]
     return {key: torch.stack(v) for key, v in out.items()}
 
 
@@ -155,6 +156,7 @@ def _model(cls, **config):
     m = cls({"types": TYPES, "fallback_type": "pedestrian", "embed": 16, "edge_hidden": 24, "node_hidden": 12,
              "att_dim": 8, **config})
     m.stats = {"mean": [0.5, -0.3], "std": [2.0, 1.5]}
+    m.extra["motion_std"] = [0.1, 0.3]
     return m
 
 
@@ -175,11 +177,12 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
                 continue
             p = gaussian_params(raw)
             if cls.velocity:
+                unit = torch.tensor(model.extra["motion_std"])
                 last = batch.pos[b, i, batch.obs_len - 1]
-                mu = last + torch.cumsum(p[:, :2] * std, dim=0)
-                sx = torch.sqrt(torch.cumsum((p[:, 2] * std[0]) ** 2, 0))
-                sy = torch.sqrt(torch.cumsum((p[:, 3] * std[1]) ** 2, 0))
-                cxy = torch.cumsum(p[:, 4] * p[:, 2] * p[:, 3] * std[0] * std[1], 0)
+                mu = last + torch.cumsum(p[:, :2] * unit, dim=0)
+                sx = torch.sqrt(torch.cumsum((p[:, 2] * unit[0]) ** 2, 0))
+                sy = torch.sqrt(torch.cumsum((p[:, 3] * unit[1]) ** 2, 0))
+                cxy = torch.cumsum(p[:, 4] * p[:, 2] * p[:, 3] * unit[0] * unit[1], 0)
                 expect = torch.stack([mu[:, 0], mu[:, 1], sx, sy, cxy / (sx * sy)], dim=1)
             else:
                 expect = torch.cat([p[:, :2] * std + mean, p[:, 2:4] * std, p[:, 4:]], dim=1)
@@ -187,7 +190,7 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
         # the training pass (teacher forcing over the whole window) too
         ref_t = reference_rollout(model, batch, teacher=True)
         gi = batch_graph(batch, model._lookup, model.net.n_types, model.mean_t, model.std_t, batch.pos.shape[2] - 1,
-                         model._radius, bool(model.config["zero_robot"]), model.net.impl)
+                         model._radius, bool(model.config["zero_robot"]), model.net.impl, model._args()["vscale"])
         raw, _ = gi.run(model.net)
         rows, wb, wi = node_index(gi.plan)
         for r, b, i in zip(rows.tolist(), wb.tolist(), wi.tolist(), strict=True):

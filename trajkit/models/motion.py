@@ -36,3 +36,22 @@ def bivariate_nll(params: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
     one_m = torch.clamp(1 - rho**2, min=1e-6)
     z = (dx**2 + dy**2 - 2 * rho * dx * dy) / one_m
     return 0.5 * z + torch.log(2 * torch.pi * params[..., 2] * params[..., 3] * torch.sqrt(one_m))
+
+
+def displacement_scale(train: object, max_windows: int = 4000, seed: int = 0) -> list[float]:
+    """Per-axis RMS (metres) of the observed per-step displacements of targets in (up to `max_windows` of) the
+    training windows: the unit models use for velocities, since the table's position std (whole-scene extent) is
+    far larger than one 15 Hz step."""
+    import numpy as np
+
+    sub = train.limit(max_windows, seed=seed)
+    parts = []
+    for batch in sub.batches(512):
+        obs = batch.obs_len
+        m = batch.mask[:, :, :obs]
+        both = m[..., 1:] & m[..., :-1] & batch.target[..., None]
+        d = batch.pos[:, :, 1:obs] - batch.pos[:, :, : obs - 1]
+        parts.append(d[both].numpy())
+    d = np.concatenate(parts) if parts else np.zeros((0, 2))
+    rms = np.sqrt((d**2).mean(axis=0)) if len(d) else np.ones(2)
+    return [float(max(s, 1e-3)) for s in rms]

@@ -32,7 +32,7 @@ from trajkit.batch import Batch, Prediction
 from trajkit.errors import TrajkitError
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.grouped import GroupedLinear, GroupedLSTMCell, Layout, lstm_pointwise, uniform_
-from trajkit.models.motion import bivariate_nll, cumulative_gaussian
+from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
 from trajkit.schema import AGENT_TYPES
 
 ROBOT = "robot"
@@ -205,12 +205,15 @@ class ResponseRNNNet(torch.nn.Module):
         return out
 
     def run(self, plan: GraphPlan, pos: torch.Tensor, act: torch.Tensor, in_keep: torch.Tensor,
-            n_roll: int = 0, robot_roll: torch.Tensor | None = None, outputs_from: int = 0, sample: bool = False,
+            in_scale: torch.Tensor, vscale: torch.Tensor, n_roll: int = 0, robot_roll: torch.Tensor | None = None,
+            outputs_from: int = 0, sample: bool = False,
             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the graph over T0 given steps, then `n_roll` steps fed with its own predictions.
 
         pos [T0, S + 1, 2] standardised slot positions (robot slots hold R^{t+1}); act [T0, Rb] bank rows active;
-        in_keep [T0, Rb] multiplier of each edge input (0 for an invalid displacement or an ablated robot input).
+        in_keep [T0, Rb] multiplier of each edge input (0 for an invalid displacement or an ablated robot input);
+        in_scale [Rb, 2] per-row input scale (1 / vscale for temporal edges: displacements in velocity units);
+        vscale [2] the velocity unit in standardised position units (RRNN-Vel outputs velocities in it).
         Roll-out steps use robot_roll [n_roll, B, 2] (R^{t+1}), keep the activity of the last given step (the graph
         persists) and feed back the predicted mean (or a draw when `sample`). Returns raw outputs
         [T0 - outputs_from + n_roll, Rn, 5] (the next step after each given step from `outputs_from` on and after each
@@ -244,7 +247,7 @@ class ResponseRNNNet(torch.nn.Module):
         prev = torch.cat([pos[:1], pos[:-1]], dim=0)
         both = torch.cat([pos, prev], dim=1)  # [T0, 2(S+1), 2]
         in_a, in_b = plan.in_a, plan.in_b
-        e_in = (both[:, in_a] - both[:, in_b]) * in_keep[..., None]
+        e_in = (both[:, in_a] - both[:, in_b]) * (in_keep[..., None] * in_scale)
         emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
         emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
         act_nodes = act[:, plan.temporal_row] & node.real
@@ -294,19 +297,16 @@ class ResponseRNNNet(torch.nn.Module):
             assert robot_roll is not None
             last = t0 - 1
             # persisting nodes always have a previous position during the roll-out: displacements are valid
-            keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None]
-            keep_all = bool(((keep_in[:, 0] == 1) | ~bank.real).all())
+            keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None] * in_scale
             out = outs[0][-1] if outs else head(state[2])
             p_prev = pos[last]
             x_prev = p_prev[plan.node_slot]
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
-                new = x_prev + mu if self.velocity else mu
+                new = x_prev + mu * vscale if self.velocity else mu
                 p_cur = p_prev.index_copy(0, plan.node_slot, new).index_copy(0, plan.robot_slot, robot_roll[r])
                 both = torch.cat([p_cur, p_prev], dim=0)
-                e_in = both[in_a] - both[in_b]
-                if not keep_all:
-                    e_in = e_in * keep_in
+                e_in = (both[in_a] - both[in_b]) * keep_in
                 step(torch.relu(_tiny(e_in, ew_in, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
                 out = head(state[2])
                 outs.append(out[None])
@@ -348,17 +348,21 @@ class GraphInputs:
     pos: torch.Tensor  # [T0, S + 1, 2]
     act: torch.Tensor  # [T0, Rb] edge-bank rows active
     in_keep: torch.Tensor  # [T0, Rb]
+    in_scale: torch.Tensor  # [Rb, 2]
+    vscale: torch.Tensor  # [2]
 
     def run(self, net: ResponseRNNNet, **kw: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """net.run on these inputs."""
-        return net.run(self.plan, self.pos, self.act, self.in_keep, **kw)
+        return net.run(self.plan, self.pos, self.act, self.in_keep, self.in_scale, self.vscale, **kw)
 
 
 def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tensor, robot_next_m: torch.Tensor,
                  robot_next_mask: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
-                 radius: float | None = None, zero_robot: bool = False, impl: str = "grouped") -> GraphInputs:
+                 radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
+                 vscale: torch.Tensor | None = None) -> GraphInputs:
     """Slot tensors for T0 given steps: agent positions pos_m [B, N, T0, 2] (metres) with mask [B, N, T0], and the
-    robot's next planned position robot_next_m [B, T0, 2] (R^{t+1} for step t) with robot_next_mask [B, T0]."""
+    robot's next planned position robot_next_m [B, T0, 2] (R^{t+1} for step t) with robot_next_mask [B, T0].
+    vscale [2]: the velocity unit (per-step displacement scale) in standardised units; default 1."""
     b, n, t0, _ = pos_m.shape
     m = n + 1
     slots_m = torch.cat([pos_m, robot_next_m[:, None]], dim=1)  # [B, N+1, T0, 2]
@@ -381,16 +385,18 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     disp_ok = act_s[:, plan.slot_a] & prev_act[:, plan.slot_a] & ~plan.spatial & plan.bank.real
     keep = plan.spatial & ~(plan.to_robot & zero_robot)
     in_keep = (keep | disp_ok).to(pos.dtype)
-    return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep)
+    vscale = torch.ones(2, dtype=pos.dtype, device=pos.device) if vscale is None else vscale.to(pos)
+    in_scale = torch.where(plan.spatial[:, None], torch.ones_like(vscale), 1.0 / vscale)
+    return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep, in_scale=in_scale, vscale=vscale)
 
 
 def batch_graph(batch: Batch, lookup: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
-                steps: int, radius: float | None = None, zero_robot: bool = False, impl: str = "grouped"
-                ) -> GraphInputs:
+                steps: int, radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
+                vscale: torch.Tensor | None = None) -> GraphInputs:
     """Graph inputs for the first `steps` steps of a batch (the robot's node at step t holds R^{t+1})."""
     return graph_inputs(batch.pos[:, :, :steps], batch.mask[:, :, :steps], lookup.to(batch.types.device)[batch.types],
                         batch.robot_pos[:, 1 : steps + 1], batch.robot_mask[:, 1 : steps + 1], n_types, mean, std,
-                        radius, zero_robot, impl)
+                        radius, zero_robot, impl, vscale)
 
 
 def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -402,13 +408,15 @@ def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tenso
 
 
 def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
-            radius: float | None = None, zero_robot: bool = False, sample: bool = False,
-            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            radius: float | None = None, zero_robot: bool = False, vscale: torch.Tensor | None = None,
+            sample: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Predict batch.pred_len steps from the observed steps and the robot's plan: (Prediction params [B, N, P, 5]
-    in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`)."""
+    in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`).
+    vscale [2]: the velocity unit in standardised units (RRNN-Vel outputs are in it)."""
     obs, pred = batch.obs_len, batch.pred_len
     b, n = batch.types.shape
-    gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl)
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale)
+    vscale = gi.vscale
     robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
     raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, outputs_from=obs - 1, sample=sample,
                       generator=generator)
@@ -418,14 +426,15 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     last_obs = (batch.pos[wb, wi, obs - 1] - mean) / std  # [Nn, 2]
     final = draw(p[-1], generator) if sample else p[-1, :, :2]
     if net.velocity:
-        final = (fed[-1] if len(fed) else last_obs) + final
+        final = (fed[-1] if len(fed) else last_obs) + final * vscale
     path = torch.cat([fed, final[None]], dim=0)  # [P, Nn, 2] standardised
     p = p.transpose(0, 1)  # [Nn, P, 5]
-    sig = p[..., 2:4] * std
     if net.velocity:  # one-step displacement Gaussians -> Gaussians of the position (covariances add)
-        cov = cumulative_gaussian(p[..., :2] * std, sig, p[..., 4])
+        unit = vscale * std  # metres per velocity unit
+        cov = cumulative_gaussian(p[..., :2] * unit, p[..., 2:4] * unit, p[..., 4])
         params_m = torch.cat([path.transpose(0, 1) * std + mean, cov[..., 2:]], dim=-1)
     else:
+        sig = p[..., 2:4] * std
         params_m = torch.cat([p[..., :2] * std + mean, sig, p[..., 4:5]], dim=-1)
     out = default_params(b, n, pred, batch.pos)
     out[wb, wi] = params_m
@@ -447,14 +456,15 @@ def default_params(b: int, n: int, pred: int, like: torch.Tensor) -> torch.Tenso
 
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
-                        slow_speed: float = 0.1, slow_weight: float = 0.2, hz: float = 15.0) -> torch.Tensor:
+                        vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
+                        hz: float = 15.0) -> torch.Tensor:
     """Training loss: each step t of the window predicts step t+1 from the true positions up to t (teacher forcing).
 
     NLL of positions (RRNN-Pos) or of displacements weighted by alpha = 1 above `slow_speed` m/s and `slow_weight`
     below (RRNN-Vel); only agents present in at least 50% of the observed steps count.
     """
     t = batch.pos.shape[2]
-    gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot, net.impl)
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot, net.impl, vscale)
     raw, _ = gi.run(net)  # [T-1, Rn, 5]
     rows, wb, wi = node_index(gi.plan)
     p = gaussian_params(raw[:, rows])
@@ -464,7 +474,7 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     valid = present[:-1] & present[1:] & counted[None]
     x = (x_m - mean) / std
     if net.velocity:
-        nll = bivariate_nll(p, x[1:] - x[:-1])
+        nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale)
         speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * hz
         weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
     else:
@@ -547,6 +557,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         seen = {t: counts.get(t, 0) for t in types}
         self.extra["fallback_type"] = max(seen, key=lambda t: (seen[t], -types.index(t)))
         self.extra["type_counts"] = counts
+        self.extra["motion_std"] = displacement_scale(train)
         self.net = self.build()
         self.net.to(self.device)
 
@@ -561,7 +572,9 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         return r if r > 0 else None
 
     def _args(self) -> dict[str, Any]:
+        motion = torch.tensor(self.extra.get("motion_std", self.stats["std"]), dtype=torch.float32, device=self.device)
         return {"lookup": self._lookup, "mean": self.mean_t, "std": self.std_t, "radius": self._radius,
+                "vscale": motion / self.std_t,
                 "zero_robot": bool(self.config["zero_robot"])}
 
     def loss(self, batch: Batch) -> torch.Tensor:

@@ -1,0 +1,119 @@
+"""Social-LSTM: the vectorised pooling and roll-out equal a per-agent loop, weights round-trip, training learns."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from trajkit import zoo
+from trajkit.models.response_rnn import gaussian_params
+from trajkit.models.social_lstm import SocialLSTM
+from trajkit.scenes import crowd_batch
+
+torch.set_num_threads(1)
+SMALL = {"hidden": 16, "embed": 8, "social_embed": 8, "grid": 4, "neighbourhood": 4.0}
+
+
+def reference(model, batch):
+    """Raw outputs per (window, agent) [pred_len, 5] of the prediction pass, one agent and one neighbour at a time."""
+    net = model.net
+    mean, std = model.mean_t, model.std_t
+    unit = model._unit()
+    g, ext, hdim = net.grid, float(model.config["neighbourhood"]), net.hidden
+    obs, pred = batch.obs_len, batch.pred_len
+    out = {}
+    for b in range(batch.size):
+        n = batch.pos.shape[1]
+        x = {(i, t): batch.pos[b, i, t] for i in range(n) for t in range(obs)}
+        h = {i: torch.zeros(hdim) for i in range(n)}
+        c = {i: torch.zeros(hdim) for i in range(n)}
+        for t in range(obs + pred - 1):
+            act = [i for i in range(n) if (batch.mask[b, i, t] if t < obs else batch.mask[b, i, obs - 1])]
+            new = {}
+            for i in act:
+                social = torch.zeros(g * g, hdim)
+                for j in act:
+                    if j == i:
+                        continue
+                    off = x[j, t] - x[i, t]
+                    cx = math.floor((float(off[0]) + ext / 2) * g / ext)
+                    cy = math.floor((float(off[1]) + ext / 2) * g / ext)
+                    if 0 <= cx < g and 0 <= cy < g:
+                        social[cx * g + cy] += h[j]
+                soc = torch.relu(net.social(social.reshape(-1)))
+                emb = torch.relu(net.embed((x[i, t] - mean) / std))
+                new[i] = net.cell(torch.cat([emb, soc])[None], (h[i][None], c[i][None]))
+            for i, (hh, cc) in new.items():
+                h[i], c[i] = hh[0], cc[0]
+            if t >= obs - 1:
+                for i in act:
+                    raw = net.head(h[i])
+                    out.setdefault((b, i), []).append(raw)
+                    x[i, t + 1] = x[i, t] + raw[:2] * unit
+    return {k: torch.stack(v) for k, v in out.items()}
+
+
+def _batch():
+    b = crowd_batch(2, 5, 5, 4, extent=5.0, gaps=True, seed=4)
+    b.mask[1, 4] = False
+    b.pos[1, 4] = 0
+    return b
+
+
+def test_vectorised_equals_per_agent_reference():
+    torch.manual_seed(0)
+    model = SocialLSTM(SMALL)
+    model.stats = {"mean": [0.3, -0.2], "std": [1.5, 2.0]}
+    model.extra["motion_std"] = [0.1, 0.2]
+    batch = _batch()
+    with torch.no_grad():
+        ref = reference(model, batch)
+        pred = model.predict(batch).params
+        checked = 0
+        for (b, i), raw in ref.items():
+            if not batch.mask[b, i, batch.obs_len - 1]:
+                continue
+            p = gaussian_params(raw)
+            unit = model._unit()
+            mu = batch.pos[b, i, batch.obs_len - 1] + torch.cumsum(p[:, :2] * unit, dim=0)
+            torch.testing.assert_close(pred[b, i, :, :2], mu, atol=1e-5, rtol=1e-5)
+            sx = torch.sqrt(torch.cumsum((p[:, 2] * unit[0]) ** 2, 0))
+            torch.testing.assert_close(pred[b, i, :, 2], sx, atol=1e-5, rtol=1e-5)
+            checked += 1
+        assert checked >= 6
+
+
+@pytest.fixture(scope="module")
+def trained():
+    from tests.helpers_tables import synthetic_table
+    from trajkit.training import TrainConfig
+    from trajkit.windows import WindowSpec, build_windows, split_windows
+
+    splits = split_windows(build_windows([synthetic_table(n_agents=5, duration_s=40.0)], WindowSpec(8, 6, stride=2)))
+    model = zoo.get("slstm")({**SMALL, "hidden": 32})
+    model.fit(splits.train, splits.val, TrainConfig(epochs=4, batch_size=32, patience=4, seed=0))
+    return model, splits
+
+
+def test_training_lowers_loss_and_beats_standing_still(trained):
+    model, splits = trained
+    losses = [h["train_loss"] for h in model.history]
+    assert losses[-1] < losses[0]
+    test = splits.test.batch(range(len(splits.test)))
+    fut = test.pos[:, :, test.obs_len :]
+    sel = test.target[..., None] & test.mask[:, :, test.obs_len :]
+    err = torch.linalg.vector_norm(model.predict(test).mean - fut, dim=-1)[sel].mean()
+    still = torch.linalg.vector_norm(test.pos[:, :, test.obs_len - 1 : test.obs_len] - fut, dim=-1)[sel].mean()
+    assert err < still
+
+
+def test_save_load_round_trip(trained, tmp_path):
+    model, splits = trained
+    batch = splits.test.batch(range(min(6, len(splits.test))))
+    model.save(tmp_path / "s")
+    loaded = zoo.load(tmp_path / "s")
+    assert isinstance(loaded, SocialLSTM) and loaded.stats == model.stats
+    torch.testing.assert_close(loaded.predict(batch).params, model.predict(batch).params, rtol=0, atol=0)
+    torch.testing.assert_close(loaded.sample(batch, 5, seed=2), model.sample(batch, 5, seed=2), rtol=0, atol=0)

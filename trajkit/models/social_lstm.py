@@ -1,0 +1,185 @@
+"""Social-LSTM (Alahi et al. 2016): one LSTM per agent with shared weights, and a social pooling layer that sums
+the neighbours' hidden states on an occupancy grid around each agent.
+
+Vectorised over all agents of all windows: one LSTM-cell call per time step for the whole batch; the pooling is a
+one-hot grid-cell tensor [B, N, N, G*G] contracted with the hidden states (einsum). Per step each agent's input is
+the ReLU embedding (64) of its standardised position, concatenated with the ReLU embedding (64) of its pooled
+social tensor [G*G*128]; the output is a bivariate Gaussian over its next displacement (positions are their
+cumulative sum, covariances add), as in the Trajnet++ implementation. Conventions match ResponseRNN: teacher
+forcing over the whole window in training, states held while an agent is absent, agents present at the last
+observed step persist through prediction (fed their predicted means). The controlled agent is not used: S-LSTM
+is the baseline without the robot's plan.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from trajkit import zoo
+from trajkit.batch import Batch, Prediction
+from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
+from trajkit.models.response_rnn import default_params, draw, gaussian_params, repeat_batch
+
+
+def grid_cells(pos_m: torch.Tensor, active: torch.Tensor, grid: int, extent: float) -> torch.Tensor:
+    """One-hot occupancy [..., N, N, G*G]: entry (i, j, c) = 1 when agent j (active, j != i) lies in cell c of the
+    G x G grid of width `extent` metres centred on agent i (active). pos_m [..., N, 2] metres, active [..., N]."""
+    n = pos_m.shape[-2]
+    off = pos_m[..., None, :, :] - pos_m[..., :, None, :]  # [..., i, j, 2] = x_j - x_i
+    cell = torch.floor((off + extent / 2) * (grid / extent)).long()
+    inside = ((cell >= 0) & (cell < grid)).all(dim=-1)
+    eye = torch.eye(n, dtype=torch.bool, device=pos_m.device)
+    ok = inside & active[..., :, None] & active[..., None, :] & ~eye
+    idx = (cell[..., 0] * grid + cell[..., 1]).clamp(0, grid * grid - 1)
+    onehot = torch.nn.functional.one_hot(idx, grid * grid).to(pos_m.dtype)
+    return onehot * ok[..., None].to(pos_m.dtype)
+
+
+class SocialLSTMNet(nn.Module):
+    """Position embedding + social-tensor embedding -> shared LSTM cell -> Gaussian head."""
+
+    def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4):
+        super().__init__()
+        self.hidden, self.grid = hidden, grid
+        self.embed = nn.Linear(2, embed)
+        self.social = nn.Linear(grid * grid * hidden, social_embed)
+        self.cell = nn.LSTMCell(embed + social_embed, hidden)
+        self.head = nn.Linear(hidden, 5)
+
+    def pool(self, onehot: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed]."""
+        b, n, _, c = onehot.shape
+        pooled = torch.einsum("bijc,bjh->bich", onehot, h).reshape(b, n, c * self.hidden)
+        return torch.relu(self.social(pooled))
+
+    def run(self, pos_std: torch.Tensor, pos_m: torch.Tensor, active: torch.Tensor, extent: float, n_roll: int = 0,
+            roll_active: torch.Tensor | None = None, unit: torch.Tensor | None = None,
+            std: torch.Tensor | None = None, outputs_from: int = 0,
+            sample: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """T0 given steps (pos_std/pos_m [B, N, T0, 2], active [B, N, T0]), then `n_roll` steps fed back with the
+        predicted means (or draws); outputs are next displacements in velocity units (`unit` [2]: metres per unit;
+        `std` [2]: metres per standardised position unit).
+        Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
+        (metres)."""
+        b, n, t0, _ = pos_std.shape
+        cells = grid_cells(pos_m.transpose(1, 2), active.transpose(1, 2), self.grid, extent)  # [B, T0, N, N, C]
+        emb_all = torch.relu(self.embed(pos_std))  # [B, N, T0, E]
+        h = pos_std.new_zeros(b * n, self.hidden)
+        c = pos_std.new_zeros(b * n, self.hidden)
+        hs: list[torch.Tensor] = []
+        act_list = active.all(dim=1).all(dim=0).tolist()
+
+        def step(emb: torch.Tensor, onehot: torch.Tensor, act: torch.Tensor | None, h: torch.Tensor, c: torch.Tensor):
+            soc = self.pool(onehot, h.view(b, n, -1))
+            h1, c1 = self.cell(torch.cat([emb, soc], dim=-1).view(b * n, -1), (h, c))
+            if act is None:
+                return h1, c1
+            keep = act.reshape(b * n, 1)
+            return torch.where(keep, h1, h), torch.where(keep, c1, c)
+
+        for t in range(t0):
+            h, c = step(emb_all[:, :, t], cells[:, t], None if act_list[t] else active[:, :, t], h, c)
+            if t >= outputs_from:
+                hs.append(h)
+        outs = [self.head(torch.stack(hs, dim=1)).view(b, n, len(hs), 5)] if hs else []
+        fed: list[torch.Tensor] = []
+        if n_roll:
+            assert roll_active is not None and unit is not None and std is not None
+            x_std = pos_std[:, :, -1]
+            x_m = pos_m[:, :, -1]
+            out = outs[0][:, :, -1] if outs else self.head(h).view(b, n, 5)
+            persist = None if bool(roll_active.all()) else roll_active
+            for _ in range(n_roll):
+                d = (draw(gaussian_params(out), generator) if sample else out[..., :2]) * unit  # metres
+                x_std = x_std + d / std
+                x_m = x_m + d
+                onehot = grid_cells(x_m, roll_active, self.grid, extent)
+                h, c = step(torch.relu(self.embed(x_std)), onehot, persist, h, c)
+                out = self.head(h).view(b, n, 5)
+                outs.append(out[:, :, None])
+                fed.append(x_m)
+        raw = torch.cat(outs, dim=2) if outs else pos_std.new_zeros(b, n, 0, 5)
+        return raw, (torch.stack(fed, dim=2) if fed else pos_std.new_zeros(b, n, 0, 2))
+
+
+@zoo.register("slstm")
+class SocialLSTM(TorchTrajectoryModel):
+    """Social-LSTM: shared per-agent LSTM (128) with occupancy-grid social pooling; bivariate Gaussian output."""
+
+    display_name = "SLSTM"
+    default_config: ClassVar[dict[str, Any]] = {
+        "hidden": 128,  # LSTM size
+        "embed": 64,  # ReLU embedding of the position
+        "social_embed": 64,  # ReLU embedding of the pooled social tensor
+        "grid": 4,  # G: the pooling grid is G x G cells ...
+        "neighbourhood": 4.0,  # ... over this many metres, centred on the agent
+    }
+
+    def build(self) -> nn.Module:
+        c = self.config
+        return SocialLSTMNet(int(c["hidden"]), int(c["embed"]), int(c["social_embed"]), int(c["grid"]))
+
+    def _std(self, pos: torch.Tensor) -> torch.Tensor:
+        return (pos - self.mean_t) / self.std_t
+
+    def _unit(self) -> torch.Tensor:
+        """Metres per velocity unit (the training windows' per-step displacement RMS)."""
+        return torch.tensor(self.extra.get("motion_std", self.stats["std"]), dtype=torch.float32, device=self.device)
+
+    def prepare(self, train: Any) -> None:
+        """Fit the velocity unit on the training windows."""
+        self.extra["motion_std"] = displacement_scale(train)
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """Teacher-forced NLL of every next displacement of agents present in >= 50% of the observed steps."""
+        t = batch.pos.shape[2]
+        pos_std = self._std(batch.pos)
+        raw, _ = self.net.run(pos_std[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
+                              float(self.config["neighbourhood"]))
+        p = gaussian_params(raw)
+        counted = batch.mask[:, :, : batch.obs_len].float().mean(dim=-1) >= 0.5
+        valid = batch.mask[:, :, :-1] & batch.mask[:, :, 1:] & counted[..., None]
+        nll = bivariate_nll(p, (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit())
+        return (nll * valid).sum() / valid.sum().clamp(min=1)
+
+    def _rollout(self, batch: Batch, sample: bool = False, generator: torch.Generator | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        obs, pred = batch.obs_len, batch.pred_len
+        b, n = batch.types.shape
+        pos_m = batch.pos[:, :, :obs]
+        mask = batch.mask[:, :, :obs]
+        pos_std = self._std(pos_m)
+        last = mask[:, :, -1]
+        raw, fed = self.net.run(pos_std, pos_m, mask, float(self.config["neighbourhood"]), n_roll=pred - 1,
+                                roll_active=last, unit=self._unit(), std=self.std_t, outputs_from=obs - 1,
+                                sample=sample, generator=generator)
+        p = gaussian_params(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
+        unit = self._unit()
+        step = draw(p[:, :, -1], generator) if sample else p[:, :, -1, :2]
+        final = (fed[:, :, -1] if pred > 1 else pos_m[:, :, -1]) + step * unit
+        path = torch.cat([fed, final[:, :, None]], dim=2)  # [B, N, P, 2] metres
+        cov = cumulative_gaussian(p[..., :2] * unit, p[..., 2:4] * unit, p[..., 4])
+        params = torch.cat([path, cov[..., 2:]], dim=-1)
+        params = torch.where(last[..., None, None], params, default_params(b, n, pred, batch.pos))
+        return params, path * last[..., None, None]
+
+    @torch.inference_mode()
+    def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
+        """Roll out batch.pred_len steps feeding back the predicted means (the robot's plan is not used)."""
+        self.net.eval()
+        params, _ = self._rollout(batch.to(self.device))
+        return Prediction(params=params)
+
+    @torch.inference_mode()
+    def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
+               ) -> torch.Tensor:
+        """k roll-outs per window, each feeding back draws: [k, B, N, P, 2] metres."""
+        self.net.eval()
+        batch = batch.to(self.device)
+        g = torch.Generator().manual_seed(seed)
+        _, traj = self._rollout(repeat_batch(batch, k), sample=True, generator=g)
+        return traj.view(k, batch.size, *traj.shape[1:])
