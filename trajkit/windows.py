@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
 
 from trajkit.batch import Batch
@@ -230,12 +231,12 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
     for table in tables:
         df = table.df
         test_fold = table.test_fold
-        scene_key = df["dataset"].astype(str) + "\x00" + df["scene"].astype(str)
-        codes, uniq = _factorize_sorted(scene_key.to_numpy(dtype=object))
+        dcode, dnames = pd.factorize(df["dataset"], sort=True)
+        scode, snames = pd.factorize(df["scene"], sort=True)
+        codes, uniq = _factorize_sorted(np.asarray(dcode, np.int64) * max(len(snames), 1) + scode)
         for u in uniq:
-            ds, sc = u.split("\x00", 1)
-            names.append(sc)
-            datasets.append(ds)
+            names.append(str(snames[u % max(len(snames), 1)]))
+            datasets.append(str(dnames[u // max(len(snames), 1)]))
             test_folds.append(test_fold)
         scene = codes.astype(np.int32) + (len(names) - len(uniq))
         frame = df["frame"].to_numpy(np.int64)
@@ -248,7 +249,8 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
         parts["frame"].append(frame[order])
         parts["agent"].append(acodes[order] + agent_offset)
         parts["controlled"].append(df["controlled"].to_numpy(bool)[order])
-        parts["types"].append(df["agent_type"].astype(str).map(type_index).to_numpy(np.int64)[order])
+        tcode, tnames = pd.factorize(df["agent_type"])
+        parts["types"].append(np.asarray([type_index[str(t)] for t in tnames], np.int64)[tcode][order])
         parts["xy"].append(df[["x", "y"]].to_numpy(np.float32)[order])
         parts["fold"].append(df["fold"].to_numpy(np.int8)[order])
         agent_offset += int(acodes.max()) + 1 if len(acodes) else 0

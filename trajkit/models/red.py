@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from trajkit import zoo
-from trajkit.batch import Batch, Prediction
+from trajkit.batch import Batch, Prediction, gaussian_samples
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, fill_observed
 
@@ -68,14 +68,18 @@ class RED(TorchTrajectoryModel):
     def _scale(self) -> torch.Tensor:
         return torch.tensor(self.extra.get("motion_std", [1.0, 1.0]), dtype=torch.float32, device=self.device)
 
-    def _forward(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
-        """Observed tracks [M, obs, 2] (metres) -> offset Gaussians [M, pred_len, 5] in standardised units."""
+    def _steps(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
+        """Observed tracks [M, obs, 2] (metres) -> per-step displacement Gaussians [M, pred_len, 5], standardised."""
         filled = fill_observed(obs_pos, obs_mask)
-        scale = self._scale()
-        disp = (filled[:, 1:] - filled[:, :-1]) / scale
+        disp = (filled[:, 1:] - filled[:, :-1]) / self._scale()
         raw = self.net(disp, pred_len)
         sig = torch.exp(raw[..., 2:4]) + MIN_SIGMA
-        return cumulative_gaussian(raw[..., :2], sig, torch.tanh(raw[..., 4]))
+        return torch.cat([raw[..., :2], sig, torch.tanh(raw[..., 4:5])], dim=-1)
+
+    def _forward(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
+        """Observed tracks [M, obs, 2] (metres) -> offset Gaussians [M, pred_len, 5] in standardised units."""
+        st = self._steps(obs_pos, obs_mask, pred_len)
+        return cumulative_gaussian(st[..., :2], st[..., 2:4], st[..., 4])
 
     def loss(self, batch: Batch) -> torch.Tensor:
         """Mean NLL of targets' present future positions (offsets from the last observed position, standardised)."""
@@ -112,3 +116,21 @@ class RED(TorchTrajectoryModel):
             out[..., 4] = off[..., 4]
             params[present] = out
         return Prediction(params=params)
+
+    @torch.inference_mode()
+    def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
+        """k trajectories [k, B, N, P, 2]: a draw from each step's displacement Gaussian, summed along the path."""
+        self.net.eval()
+        obs, pred_len = batch.obs_len, batch.pred_len
+        b, n = batch.pos.shape[:2]
+        omask = batch.mask[:, :, :obs].to(self.device)
+        opos = batch.pos[:, :, :obs].to(self.device)
+        present = omask.any(dim=-1)
+        out = torch.zeros(k, b, n, pred_len, 2, device=self.device)
+        if present.any():
+            sel_pos, sel_mask = opos[present], omask[present]
+            st = self._steps(sel_pos, sel_mask, pred_len)
+            d = gaussian_samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
+            last = fill_observed(sel_pos, sel_mask)[:, -1:]
+            out[:, present] = last + torch.cumsum(d, dim=-2) * self._scale()
+        return out
