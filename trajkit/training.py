@@ -62,6 +62,13 @@ class TrainConfig:
             d.pop(k)
         return d
 
+    def resume_identity(self) -> dict[str, Any]:
+        """The settings a resumed run must share with its checkpoint (epochs and patience may grow)."""
+        d = self.identity()
+        for k in ("epochs", "patience"):
+            d.pop(k)
+        return d
+
 
 def _run_epoch(model: TorchTrajectoryModel, windows: WindowSet, cfg: TrainConfig, epoch: int,
                opt: torch.optim.Optimizer | None) -> tuple[float, int]:
@@ -101,7 +108,7 @@ def train_model(model: TorchTrajectoryModel, train: WindowSet, val: WindowSet, c
     history: list[dict[str, Any]] = []
     best_val, best_state, bad_epochs, start_epoch = float("inf"), None, 0, 0
     out = ensure_writable_dir(cfg.out_dir) if cfg.out_dir else None
-    ident = {**model.identity(), "train": cfg.identity(), "data_hash": train.data_hash}
+    ident = {**model.identity(), "train": cfg.resume_identity(), "data_hash": train.data_hash}
     if out is not None and cfg.resume and (out / CHECKPOINT_FILE).is_file():
         ck = torch.load(out / CHECKPOINT_FILE, map_location="cpu", weights_only=False)
         if ck.get("identity") != json.loads(json.dumps(ident)):

@@ -1,0 +1,76 @@
+"""No future leakage, for every registered model: changing any position after the last observed step (other than
+the controlled agent's planned path) leaves predictions and samples unchanged; and windows are cut from the past."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from helpers_tables import synthetic_table
+
+from trajkit import zoo
+from trajkit.training import TrainConfig
+from trajkit.windows import WindowSpec, build_windows, split_windows
+
+SPEC = WindowSpec(12, 8)
+
+
+@pytest.fixture(scope="module")
+def splits():
+    table = synthetic_table(n_scenes=1, n_agents=5, duration_s=30, seed=11, robot=True)
+    return split_windows(build_windows([table], SPEC), seed=0)
+
+
+def _perturb_future(batch, seed: int):
+    """A copy of `batch` whose non-controlled agents' future is replaced by noise and partly masked out."""
+    g = torch.Generator().manual_seed(seed)
+    obs = batch.obs_len
+    pos, mask = batch.pos.clone(), batch.mask.clone()
+    fut = pos[:, :, obs:]
+    pos[:, :, obs:] = fut + 50.0 * torch.randn(fut.shape, generator=g)
+    mask[:, :, obs:] = torch.rand(mask[:, :, obs:].shape, generator=g) > 0.5
+    return type(batch)(**{**batch.__dict__, "pos": pos, "mask": mask})
+
+
+@pytest.mark.parametrize("name", zoo.names())
+def test_prediction_ignores_the_future(name, splits):
+    torch.manual_seed(0)
+    model = zoo.get(name)()
+    model.fit(splits.train, splits.val, TrainConfig(epochs=1, max_train_windows=32, max_val_windows=16,
+                                                    batch_size=16))
+    batch = splits.test.batch(range(min(8, len(splits.test))))
+    assert batch.has_robot.all()
+    base = model.predict(batch).params
+    for seed in range(3):
+        changed = _perturb_future(batch, seed)
+        assert torch.equal(model.predict(changed).params, base), f"{name} reads future positions"
+        assert torch.equal(model.sample(changed, 4, seed=5), model.sample(batch, 4, seed=5))
+    # the test can see a change: moving an observed position does change the prediction
+    moved = batch.pos.clone()
+    moved[:, :, batch.obs_len - 1] += 1.0
+    moved_batch = type(batch)(**{**batch.__dict__, "pos": moved})
+    assert not torch.equal(model.predict(moved_batch).params, base)
+    # the robot's planned path is an input that may be fed in (any path, real or simulated)
+    plan = batch.robot_pos[:, batch.obs_len :] + 2.0
+    assert model.predict(batch, robot_future=plan).params.shape == base.shape
+
+
+def test_window_contents_do_not_depend_on_the_future():
+    table = synthetic_table(n_scenes=1, n_agents=5, duration_s=30, seed=12)
+    ws = build_windows([table], SPEC)
+    w = len(ws) // 2
+    f0 = int(ws.start_frame[w])
+    df = table.df.copy()
+    fut = (df["frame"] >= f0 + SPEC.obs_len) & (df["frame"] < f0 + SPEC.total)
+    df.loc[fut, "x"] += 100.0
+    # drop the future rows of one agent: it leaves the scene after the observation
+    gone = fut & (df["agent_id"] == df.loc[fut, "agent_id"].min()) & (df["frame"] >= f0 + SPEC.obs_len + 2)
+    df = df[~gone].reset_index(drop=True)
+    table2 = type(table)(df=df, meta=table.meta)
+    ws2 = build_windows([table2], SPEC)
+    j = int(np.flatnonzero(ws2.start_frame == f0)[0])
+    a, b = ws.batch([w]), ws2.batch([j])
+    obs = SPEC.obs_len
+    assert torch.equal(a.pos[:, :, :obs], b.pos[:, :, :obs]) and torch.equal(a.mask[:, :, :obs], b.mask[:, :, :obs])
+    assert torch.equal(a.target, b.target) and torch.equal(a.types, b.types) and torch.equal(a.agent_id, b.agent_id)
+    assert not torch.equal(a.pos[:, :, obs:], b.pos[:, :, obs:])

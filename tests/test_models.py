@@ -1,0 +1,149 @@
+"""CTRV against hand-computed circular motion; RED really trains (loss falls, beats zero motion); save/load,
+determinism and resume of the shared training machinery; the metrics on hand-computed cases."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from helpers_tables import synthetic_table
+
+from trajkit import metrics, zoo
+from trajkit.batch import Batch
+from trajkit.errors import TrajkitError
+from trajkit.evaluation import evaluate_model, summarise
+from trajkit.models.motion import bivariate_nll, fill_observed
+from trajkit.training import TrainConfig, read_log
+from trajkit.windows import build_windows, spec_for_horizon, split_windows
+
+
+def _batch_from_tracks(xy: np.ndarray, obs_len: int) -> Batch:
+    """A Batch of one window holding the tracks xy [N, T, 2] (all present, no robot)."""
+    n, t, _ = xy.shape
+    return Batch(pos=torch.tensor(xy, dtype=torch.float32)[None], mask=torch.ones(1, n, t, dtype=torch.bool),
+                 types=torch.zeros(1, n, dtype=torch.long), target=torch.ones(1, n, dtype=torch.bool),
+                 robot_pos=torch.zeros(1, t, 2), robot_mask=torch.zeros(1, t, dtype=torch.bool),
+                 obs_len=obs_len, pred_len=t - obs_len)
+
+
+@pytest.fixture(scope="module")
+def splits():
+    table = synthetic_table(n_scenes=2, n_agents=5, duration_s=40, seed=7, robot=True)
+    return split_windows(build_windows([table], spec_for_horizon(8)), seed=0)
+
+
+def test_ctrv_reproduces_circular_motion_by_hand():
+    # agent on a circle of radius 4 m about (2, -1), 0.5 rad/s anticlockwise; a second one clockwise; a third still
+    dt = 1 / 15
+    t = np.arange(32 + 20) * dt
+    r, omega, c = 4.0, 0.5, np.array([2.0, -1.0])
+    ccw = c + r * np.stack([np.cos(0.3 + omega * t), np.sin(0.3 + omega * t)], axis=1)
+    cw = c + 7.0 * np.stack([np.cos(1.0 - 0.2 * t), np.sin(1.0 - 0.2 * t)], axis=1)
+    still = np.tile([5.0, 5.0], (len(t), 1))
+    xy = np.stack([ccw, cw, still])
+    model = zoo.get("ctrv")()
+    pred = model.predict(_batch_from_tracks(xy, 32))
+    # hand-computed: the future of the same circles; float32 positions bound the error
+    np.testing.assert_allclose(pred.mean[0, 0].numpy(), ccw[32:], atol=2e-4)
+    np.testing.assert_allclose(pred.mean[0, 1].numpy(), cw[32:], atol=2e-4)
+    np.testing.assert_allclose(pred.mean[0, 2].numpy(), still[32:], atol=1e-6)
+    # straight line (zero turn rate): constant velocity
+    line = np.stack([np.stack([1.3 * t, -0.4 * t + 2], axis=1)])
+    pl = model.predict(_batch_from_tracks(line, 12))
+    np.testing.assert_allclose(pl.mean[0, 0].numpy(), line[0, 12:], atol=1e-4)
+
+
+def test_ctrv_fit_gives_growing_sigmas_and_finite_nll(splits):
+    model = zoo.get("ctrv")()
+    model.fit(splits.train, splits.val)
+    sig = model.sigma
+    assert sig.shape == (8, 2) and (np.diff(sig[:, 0]) > 0).all() and (np.diff(sig[:, 1]) > 0).all()
+    summ = summarise(evaluate_model(model, splits.test.limit(50), k=5))
+    assert np.isfinite(summ["nll"]).all()
+
+
+def test_red_trains_loss_falls_and_beats_zero_motion(splits, tmp_path):
+    torch.manual_seed(0)
+    model = zoo.get("red")()
+    cfg = TrainConfig(epochs=3, batch_size=32, max_val_windows=64, out_dir=str(tmp_path / "run"))
+    hist = model.fit(splits.train, splits.val, cfg)
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert hist[-1]["val_loss"] < hist[0]["val_loss"]
+    assert [h["epoch"] for h in read_log(tmp_path / "run")] == [1, 2, 3]
+    test = splits.test.limit(100)
+    b = test.batch(range(len(test)))
+    obs = b.obs_len
+    gt, m = b.pos[:, :, obs:][b.target], b.mask[:, :, obs:][b.target]
+    red_ade = np.nanmean(metrics.ade(model.predict(b).mean[b.target], gt, m).numpy())
+    zero = b.pos[:, :, obs - 1 : obs].expand(-1, -1, b.pred_len, -1)[b.target]
+    zero_ade = np.nanmean(metrics.ade(zero, gt, m).numpy())
+    assert red_ade < 0.5 * zero_ade
+    # save/load round trip: same predictions, same samples
+    model.save(tmp_path / "m")
+    again = zoo.load(tmp_path / "m")
+    assert torch.equal(again.predict(b).params, model.predict(b).params)
+    assert torch.equal(again.sample(b, 3, seed=4), model.sample(b, 3, seed=4))
+    assert again.extra["motion_std"] == model.extra["motion_std"]
+
+
+def test_training_is_deterministic_and_resume_continues(splits, tmp_path):
+    base = dict(max_train_windows=96, max_val_windows=32, batch_size=32)
+    a = zoo.get("red")({"hidden": 16, "embed": 8})
+    ha = a.fit(splits.train, splits.val, TrainConfig(epochs=3, **base))
+    b = zoo.get("red")({"hidden": 16, "embed": 8})
+    b.fit(splits.train, splits.val, TrainConfig(epochs=2, out_dir=str(tmp_path), **base))
+    c = zoo.get("red")({"hidden": 16, "embed": 8})
+    hc = c.fit(splits.train, splits.val, TrainConfig(epochs=3, out_dir=str(tmp_path), resume=True, **base))
+    assert [h["train_loss"] for h in hc] == [h["train_loss"] for h in ha]
+    for k, v in a.net.state_dict().items():
+        assert torch.equal(v, c.net.state_dict()[k])
+    # a checkpoint of another config is refused
+    d = zoo.get("red")({"hidden": 8, "embed": 8})
+    with pytest.raises(TrajkitError, match="another model, config"):
+        d.fit(splits.train, splits.val, TrainConfig(epochs=3, out_dir=str(tmp_path), resume=True, **base))
+
+
+def test_load_refuses_other_model_and_mismatched_weights(splits, tmp_path):
+    ctrv = zoo.get("ctrv")()
+    ctrv.fit(splits.train, splits.val)
+    ctrv.save(tmp_path / "ctrv")
+    with pytest.raises(TrajkitError, match="holds a 'ctrv' model, not 'red'"):
+        zoo.get("red").load(tmp_path / "ctrv")
+    red = zoo.get("red")({"hidden": 8, "embed": 4})
+    red.set_data(splits.train)
+    red.save(tmp_path / "red")
+    meta = json.loads((tmp_path / "red" / "model.json").read_text())
+    meta["config"]["hidden"] = 16
+    (tmp_path / "red" / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(TrajkitError, match="weights do not fit"):
+        zoo.load(tmp_path / "red")
+    with pytest.raises(TrajkitError, match="unknown config key"):
+        zoo.get("red")({"hiden": 3})
+
+
+def test_metrics_by_hand():
+    pred = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]])
+    gt = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [2.0, 3.0]]])
+    full = torch.ones(1, 3, dtype=torch.bool)
+    assert metrics.ade(pred, gt, full).item() == pytest.approx((0 + 1 + 3) / 3)
+    assert metrics.fde(pred, gt, full).item() == pytest.approx(3.0)
+    part = torch.tensor([[True, True, False]])
+    assert metrics.ade(pred, gt, part).item() == pytest.approx(0.5)
+    assert math.isnan(metrics.fde(pred, gt, part).item())
+    samples = torch.stack([pred, gt])
+    assert metrics.min_ade(samples, gt, full).item() == pytest.approx(0.0)
+    # NLL of a standard bivariate normal at its mean: log(2 pi)
+    params = torch.tensor([[[0.0, 0.0, 1.0, 1.0, 0.0]]])
+    assert bivariate_nll(params, torch.zeros(1, 1, 2)).item() == pytest.approx(math.log(2 * math.pi), rel=1e-6)
+    close = metrics.close_range(torch.tensor([[[0.0, 4.9], [0.0, 5.1]]]), torch.zeros(1, 2), torch.tensor([True]))
+    assert close.tolist() == [[True, False]]
+
+
+def test_fill_observed_uses_only_earlier_or_first_steps():
+    pos = torch.tensor([[[9.0, 9.0], [1.0, 1.0], [0.0, 0.0], [3.0, 3.0]]])
+    mask = torch.tensor([[False, True, False, True]])
+    out = fill_observed(pos, mask)
+    assert out[0, :, 0].tolist() == [1.0, 1.0, 1.0, 3.0]
