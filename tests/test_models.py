@@ -147,3 +147,13 @@ def test_fill_observed_uses_only_earlier_or_first_steps():
     mask = torch.tensor([[False, True, False, True]])
     out = fill_observed(pos, mask)
     assert out[0, :, 0].tolist() == [1.0, 1.0, 1.0, 3.0]
+
+
+def test_red_optimised_inference_equals_eager(splits):
+    model = zoo.get("red")({"hidden": 16, "embed": 8})
+    model.fit(splits.train, splits.val, TrainConfig(epochs=1, max_train_windows=32, max_val_windows=8))
+    b = splits.test.batch(range(6))
+    eager = model.predict(b).params
+    fast = model.optimise_inference().predict(b).params
+    assert model._fast is not None
+    torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-5)

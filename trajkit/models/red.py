@@ -9,6 +9,7 @@ their cumulative sum (means and covariances add). Loss: NLL of the true future p
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,19 +24,30 @@ from trajkit.models.motion import bivariate_nll, cumulative_gaussian, fill_obser
 MIN_SIGMA = 1e-3
 
 
+class _FixedHorizon(nn.Module):
+    """The network with its horizon fixed, so it can be traced (TorchScript) for fast inference."""
+
+    def __init__(self, net: nn.Module, pred_len: int):
+        super().__init__()
+        self.net, self.pred_len = net, pred_len
+
+    def forward(self, disp: torch.Tensor) -> torch.Tensor:
+        return self.net(disp, self.pred_len)
+
+
 class _REDNet(nn.Module):
     """Encoder LSTM -> decoder LSTM -> per-step (mu, log sigma, rho) of the standardised displacement."""
 
     def __init__(self, hidden: int, layers: int, embed: int):
         super().__init__()
-        self.embed = nn.Sequential(nn.Linear(2, embed), nn.ReLU())
+        self.embed = nn.Linear(2, embed)
         self.encoder = nn.LSTM(embed, hidden, num_layers=layers, batch_first=True)
         self.decoder = nn.LSTM(hidden, hidden, num_layers=layers, batch_first=True)
         self.head = nn.Linear(hidden, 5)
 
     def forward(self, disp: torch.Tensor, pred_len: int) -> torch.Tensor:
         """disp [M, obs-1, 2] standardised displacements -> [M, pred_len, 5] raw outputs."""
-        out, state = self.encoder(self.embed(disp))
+        out, state = self.encoder(torch.relu(self.embed(disp)))
         ctx = out[:, -1:].expand(-1, pred_len, -1)
         dec, _ = self.decoder(ctx, state)
         return self.head(dec)
@@ -66,20 +78,68 @@ class RED(TorchTrajectoryModel):
         self.extra["motion_std"] = [float(max(s, 1e-3)) for s in std]
 
     def _scale(self) -> torch.Tensor:
-        return torch.tensor(self.extra.get("motion_std", [1.0, 1.0]), dtype=torch.float32, device=self.device)
+        """Per-axis displacement std [2] (metres per step) as a tensor, cached per value and device."""
+        key = (tuple(self.extra.get("motion_std", [1.0, 1.0])), str(self.device))
+        if getattr(self, "_scale_key", None) != key:
+            self._scale_key = key
+            self._scale_t = torch.tensor(key[0], dtype=torch.float32, device=self.device)
+        return self._scale_t
 
-    def _steps(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
-        """Observed tracks [M, obs, 2] (metres) -> per-step displacement Gaussians [M, pred_len, 5], standardised."""
-        filled = fill_observed(obs_pos, obs_mask)
+    def optimise_inference(self, enable: bool = True) -> RED:
+        """Predict through a frozen TorchScript copy of the network (torch.jit.optimize_for_inference: no Python
+        overhead per LSTM call, weights pre-packed), built on the first call (about 2 s) and rebuilt whenever the
+        weights, device or horizon change. For a control loop calling predict many times; outputs equal eager's."""
+        self._optimised = enable
+        self._fast_key = None
+        return self
+
+    def _inference_net(self, pred_len: int) -> Any:
+        """The optimised network for `pred_len` (see optimise_inference); the eager one when tracing fails."""
+        key = (pred_len, str(self.device), id(self.net), tuple(p._version for p in self.net.parameters()))
+        if getattr(self, "_fast_key", None) != key:
+            self._fast_key = key
+            try:
+                example = torch.zeros(2, 4, 2, device=self.device)
+                with warnings.catch_warnings(), torch.no_grad():
+                    warnings.simplefilter("ignore")
+                    traced = torch.jit.trace(_FixedHorizon(self.net, pred_len).eval(), (example,))
+                    self._fast = torch.jit.optimize_for_inference(traced)
+            except Exception:  # pragma: no cover - depends on the torch build
+                self._fast = None
+        if self._fast is None:
+            return lambda d: self.net(d, pred_len)
+        return self._fast
+
+    def _raw(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Observed tracks [M, obs, 2] (metres; mask None = all present) -> per-step displacement Gaussians in
+        standardised units: means [M, P, 2], sigmas [M, P, 2], rho [M, P]."""
+        filled = obs_pos if obs_mask is None else fill_observed(obs_pos, obs_mask)
         disp = (filled[:, 1:] - filled[:, :-1]) / self._scale()
-        raw = self.net(disp, pred_len)
-        sig = torch.exp(raw[..., 2:4]) + MIN_SIGMA
-        return torch.cat([raw[..., :2], sig, torch.tanh(raw[..., 4:5])], dim=-1)
+        fast = getattr(self, "_optimised", False) and not torch.is_grad_enabled() and not self.net.training
+        raw = self._inference_net(pred_len)(disp) if fast else self.net(disp, pred_len)
+        return raw[..., :2], torch.exp(raw[..., 2:4]) + MIN_SIGMA, torch.tanh(raw[..., 4])
+
+    def _steps(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int) -> torch.Tensor:
+        """Per-step displacement Gaussians [M, pred_len, 5] in standardised units."""
+        mu, sig, rho = self._raw(obs_pos, obs_mask, pred_len)
+        return torch.cat([mu, sig, rho.unsqueeze(-1)], dim=-1)
 
     def _forward(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
         """Observed tracks [M, obs, 2] (metres) -> offset Gaussians [M, pred_len, 5] in standardised units."""
-        st = self._steps(obs_pos, obs_mask, pred_len)
-        return cumulative_gaussian(st[..., :2], st[..., 2:4], st[..., 4])
+        return cumulative_gaussian(*self._raw(obs_pos, obs_mask, pred_len))
+
+    def _observed(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Observed positions [M, obs, 2] and mask (None when all present) of the agents seen in an observed step,
+        and which of the B*N slots they are (None when all are)."""
+        obs = batch.obs_len
+        b, n = batch.pos.shape[:2]
+        opos = batch.pos[:, :, :obs].reshape(b * n, obs, 2).to(self.device)
+        omask = batch.mask[:, :, :obs].reshape(b * n, obs).to(self.device)
+        if bool(omask.all()):
+            return opos, None, None
+        present = omask.any(dim=-1)
+        return opos[present], omask[present], present
 
     def loss(self, batch: Batch) -> torch.Tensor:
         """Mean NLL of targets' present future positions (offsets from the last observed position, standardised)."""
@@ -97,40 +157,35 @@ class RED(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Gaussians in metres for every agent present in an observed step (RED ignores the robot's plan)."""
-        self.net.eval()
-        obs, pred_len = batch.obs_len, batch.pred_len
+        if self.net.training:
+            self.net.eval()
         b, n = batch.pos.shape[:2]
-        omask = batch.mask[:, :, :obs].to(self.device)
-        opos = batch.pos[:, :, :obs].to(self.device)
-        present = omask.any(dim=-1)
-        params = torch.zeros(b, n, pred_len, 5, device=self.device)
+        pos, mask, present = self._observed(batch)
+        scale = self._scale()
+        mu, sig, rho = self._raw(pos, mask, batch.pred_len)
+        out = cumulative_gaussian(mu * scale, sig * scale, rho)
+        last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
+        out[..., :2] += last
+        if present is None:
+            return Prediction(params=out.reshape(b, n, batch.pred_len, 5))
+        params = torch.zeros(b * n, batch.pred_len, 5, device=self.device)
         params[..., 2:4] = 1.0
-        if present.any():
-            sel_pos, sel_mask = opos[present], omask[present]
-            off = self._forward(sel_pos, sel_mask, pred_len)
-            scale = self._scale()
-            last = fill_observed(sel_pos, sel_mask)[:, -1:]
-            out = torch.empty_like(off)
-            out[..., :2] = last + off[..., :2] * scale
-            out[..., 2:4] = off[..., 2:4] * scale
-            out[..., 4] = off[..., 4]
-            params[present] = out
-        return Prediction(params=params)
+        params[present] = out
+        return Prediction(params=params.reshape(b, n, batch.pred_len, 5))
 
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
         """k trajectories [k, B, N, P, 2]: a draw from each step's displacement Gaussian, summed along the path."""
-        self.net.eval()
-        obs, pred_len = batch.obs_len, batch.pred_len
+        if self.net.training:
+            self.net.eval()
         b, n = batch.pos.shape[:2]
-        omask = batch.mask[:, :, :obs].to(self.device)
-        opos = batch.pos[:, :, :obs].to(self.device)
-        present = omask.any(dim=-1)
-        out = torch.zeros(k, b, n, pred_len, 2, device=self.device)
-        if present.any():
-            sel_pos, sel_mask = opos[present], omask[present]
-            st = self._steps(sel_pos, sel_mask, pred_len)
-            d = gaussian_samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
-            last = fill_observed(sel_pos, sel_mask)[:, -1:]
-            out[:, present] = last + torch.cumsum(d, dim=-2) * self._scale()
-        return out
+        pos, mask, present = self._observed(batch)
+        st = self._steps(pos, mask, batch.pred_len)
+        d = gaussian_samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
+        last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
+        paths = last + torch.cumsum(d, dim=-2) * self._scale()
+        if present is None:
+            return paths.reshape(k, b, n, batch.pred_len, 2)
+        out = torch.zeros(k, b * n, batch.pred_len, 2, device=self.device)
+        out[:, present] = paths
+        return out.reshape(k, b, n, batch.pred_len, 2)
