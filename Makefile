@@ -42,3 +42,9 @@ bench: setup
 
 clean:
 	rm -rf $(OUT) .pytest_cache
+
+# --- model zoo ---
+.PHONY: bench-zoo
+bench-zoo: setup
+	$(BIN)/trajkit bench --models all --quick --data $(OUT)/sdd --out $(OUT)/bench
+	$(BIN)/python bench/latency.py --threads 1 --data $(OUT)/sdd
