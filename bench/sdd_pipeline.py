@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from trajkit.geometry import read_landmark_table
-from trajkit.pipeline import run_pipeline
+from trajkit.pipeline import discover_sdd_videos, run_pipeline
 from trajkit.readers import SDD_COLUMNS, sdd_video_path
 from trajkit.settings import data_root
 
@@ -47,8 +47,7 @@ def main() -> int:
     if root is None or not (root / "H_SDD.txt").is_file():
         print("no SDD data (set TRAJKIT_DATA or --sdd-root): nothing to benchmark")
         return 0
-    videos = sorted(f"{p.parent.parent.name}_{p.parent.name.removeprefix('video')}"
-                    for p in root.glob("*/video*/annotations.txt"))
+    videos = discover_sdd_videos(root)
     paths = {v: sdd_video_path(root, v) for v in videos}
     lm = read_landmark_table(root / "H_SDD.txt")
     videos = [v for v in videos if v in lm]

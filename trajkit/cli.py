@@ -44,7 +44,9 @@ def _csv_list(value: str | None) -> list[str] | None:
 @click.option("--sdd-root", "--root", "root", required=True, type=click.Path(),
               help="Dataset root (SDD: the folder holding H_SDD.txt).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder for the table.")
-@click.option("--videos", default=None, help="Comma-separated videos (e.g. hyang_7,quad_0); default: the spec's list.")
+@click.option("--videos", default=None,
+              help="Comma-separated videos (e.g. hyang_7,quad_0), or 'all' for every video under the root; "
+              "default: the spec's list.")
 @click.option("--skip-missing", is_flag=True, help="Skip listed videos that are missing (counted in metadata).")
 @click.option("--on-bad-line", type=click.Choice(["error", "skip"]), default=None,
               help="Malformed lines: stop with an error naming the line (default) or skip and count them.")
@@ -63,9 +65,34 @@ def run_cmd(spec: str, root: str, out: str, videos: str | None, skip_missing: bo
         f"wrote {path}: {m['rows']} rows, {table.df['scene'].nunique()} scene(s), "
         f"{table.df.groupby('scene')['agent_id'].nunique().sum()} agents, {time.perf_counter() - t0:.2f} s"
     )
+    for scene, rec in m["transforms"].items():
+        how = rec["method"] + (" (ESTIMATE)" if rec["estimate"] else "")
+        extra = f", A/B spread {100 * rec['spread_rel']:.1f}%" if "spread_rel" in rec else ""
+        extra += f", reprojection RMS {rec['reprojection_rms_m']:.3f} m" if "reprojection_rms_m" in rec else ""
+        click.echo(f"  {scene}: {how}{extra}")
     d = m["dropped"]
     click.echo(
         f"dropped: {d['lost_rows']} lost rows, {d['rows_in_frames_with_excluded_types']} rows in "
         f"{d['frames_with_excluded_types']} steps with excluded types, {sum(d['bad_lines'].values())} bad lines, "
         f"{len(d['missing_videos'])} missing videos"
     )
+
+
+# --- demo -------------------------------------------------------------------------------------------------------
+@main.command("demo")
+@click.option("--out", default="out/demo", show_default=True, type=click.Path(file_okay=False))
+def demo_cmd(out: str) -> None:
+    """Run the main job on an embedded default: a generated SDD-format scene through the SDD pipeline."""
+    from pathlib import Path
+
+    from trajkit.pipeline import run_pipeline
+    from trajkit.samples import write_synthetic_sdd
+    from trajkit.schema import read_table
+
+    spec = Path(__file__).resolve().parent.parent / "pipelines" / "sdd.toml"
+    raw = write_synthetic_sdd(Path(out) / "raw_sdd", {"hyang_7": 0.0354, "quad_0": 0.0436})
+    path = run_pipeline(spec, raw, Path(out) / "table", videos=["hyang_7", "quad_0"])
+    t = read_table(path)
+    click.echo(f"generated SDD-format videos in {raw}")
+    click.echo(f"wrote {path}: {t.meta['rows']} rows at 15 Hz, {t.df.groupby('scene')['agent_id'].nunique().sum()} "
+               f"agents, folds 0-4 (test fold {t.test_fold})")

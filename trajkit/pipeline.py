@@ -112,6 +112,13 @@ class TransformResolver:
         )
 
 
+def discover_sdd_videos(root: str | Path) -> list[str]:
+    """Every `<scene>_<n>` under an SDD root that has an annotations.txt, sorted."""
+    found = [f"{p.parent.parent.name}_{p.parent.name.removeprefix('video')}"
+             for p in Path(root).glob("*/video*/annotations.txt")]
+    return sorted(found)
+
+
 def run_pipeline(
     spec_path: str | Path,
     root: str | Path,
@@ -135,6 +142,8 @@ def run_pipeline(
     if on_bad not in ("error", "skip"):
         raise TrajkitError(f"on_bad_line must be 'error' or 'skip', got {on_bad!r}")
     videos = list(videos) if videos else list(spec["pipeline"].get("videos", []))
+    if videos == ["all"]:
+        videos = discover_sdd_videos(root)
     if not videos:
         raise TrajkitError(f"{spec_path}: no videos to process ([pipeline] videos, or --videos)")
 
