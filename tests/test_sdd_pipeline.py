@@ -126,3 +126,19 @@ def test_real_sdd_at_29_97_fps(tmp_path, sdd_root):
     g = ped.groupby(["scene", "agent_id"])
     step = np.hypot(g["x"].diff(), g["y"].diff())[g["frame"].diff() == 1] * 15.0
     assert 0.5 < float(step[step > 0.2].median()) < 2.0
+
+
+def test_real_sdd_29_97_rows_interpolate_the_annotations(tmp_path, sdd_root):
+    """At 29.97 fps each 15 Hz row is the linear interpolation in time of the two bracketing annotations x scale."""
+    video = "hyang_8"
+    t = read_table(run_pipeline(SPEC, sdd_root, tmp_path / "o", videos=[video]))
+    scale = t.meta["transforms"][video]["scale_m_per_px"]
+    ann = _annotation_centres(sdd_root, video)
+    checked = 0
+    for aid, rows in t.df.groupby("agent_id"):
+        a = ann[ann["agent_id"] == aid].sort_values("src_frame")
+        ts = a["src_frame"].to_numpy() / 29.97
+        np.testing.assert_allclose(rows["x"], np.interp(rows["t"], ts, a["u"]) * scale, atol=1e-9)
+        np.testing.assert_allclose(rows["y"], -np.interp(rows["t"], ts, a["v"]) * scale, atol=1e-9)
+        checked += len(rows)
+    assert checked == len(t.df) > 500

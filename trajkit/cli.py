@@ -21,6 +21,10 @@ class _Group(click.Group):
         except TrajkitError as e:
             click.echo(f"trajkit: error: {e}", err=True)
             sys.exit(EXIT_USER_ERROR)
+        except OSError as e:  # the environment (disk full, permissions): say what and where, no traceback
+            where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+            click.echo(f"trajkit: error: {e.strerror or e}{where}", err=True)
+            sys.exit(EXIT_USER_ERROR)
         except KeyboardInterrupt:
             click.echo("trajkit: interrupted; no partial output was left", err=True)
             sys.exit(130)
