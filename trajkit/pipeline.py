@@ -5,7 +5,9 @@ the shared stage settings; `run_pipeline` turns raw files into one validated can
 from __future__ import annotations
 
 import copy
+import os
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -161,8 +163,11 @@ def run_pipeline(
 
     frames = []
     sources, counts, bad_lines = [], {}, {}
-    for v in progress(present, desc="SDD videos"):
-        ann = read_sdd_annotations(paths[v], on_bad_line=on_bad, root=root)
+    # Parse videos on all cores (pyarrow and hashlib release the GIL); results come back in list order.
+    with ThreadPoolExecutor(max_workers=min(len(present), os.cpu_count() or 1)) as pool:
+        parsed = pool.map(lambda v: read_sdd_annotations(paths[v], on_bad_line=on_bad, root=root), present)
+        anns = list(progress(parsed, desc="SDD videos", total=len(present)))
+    for v, ann in zip(present, anns, strict=True):
         frames.append(sdd_world_tracks(ann, transforms[v], v, fps))
         sources.append({"scene": v, **ann.source.record()})
         for k, n in ann.counts.items():
