@@ -5,7 +5,9 @@ the shared stage settings; `run_pipeline` turns raw files into one validated can
 from __future__ import annotations
 
 import copy
+import os
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,6 +114,13 @@ class TransformResolver:
         )
 
 
+def discover_sdd_videos(root: str | Path) -> list[str]:
+    """Every `<scene>_<n>` under an SDD root that has an annotations.txt, sorted."""
+    found = [f"{p.parent.parent.name}_{p.parent.name.removeprefix('video')}"
+             for p in Path(root).glob("*/video*/annotations.txt")]
+    return sorted(found)
+
+
 def run_pipeline(
     spec_path: str | Path,
     root: str | Path,
@@ -135,6 +144,8 @@ def run_pipeline(
     if on_bad not in ("error", "skip"):
         raise TrajkitError(f"on_bad_line must be 'error' or 'skip', got {on_bad!r}")
     videos = list(videos) if videos else list(spec["pipeline"].get("videos", []))
+    if videos == ["all"]:
+        videos = discover_sdd_videos(root)
     if not videos:
         raise TrajkitError(f"{spec_path}: no videos to process ([pipeline] videos, or --videos)")
 
@@ -152,8 +163,11 @@ def run_pipeline(
 
     frames = []
     sources, counts, bad_lines = [], {}, {}
-    for v in progress(present, desc="SDD videos"):
-        ann = read_sdd_annotations(paths[v], on_bad_line=on_bad, root=root)
+    # Parse videos on all cores (pyarrow and hashlib release the GIL); results come back in list order.
+    with ThreadPoolExecutor(max_workers=min(len(present), os.cpu_count() or 1)) as pool:
+        parsed = pool.map(lambda v: read_sdd_annotations(paths[v], on_bad_line=on_bad, root=root), present)
+        anns = list(progress(parsed, desc="SDD videos", total=len(present)))
+    for v, ann in zip(present, anns, strict=True):
         frames.append(sdd_world_tracks(ann, transforms[v], v, fps))
         sources.append({"scene": v, **ann.source.record()})
         for k, n in ann.counts.items():
