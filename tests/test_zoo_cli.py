@@ -9,6 +9,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import torch
 from click.testing import CliRunner
 from helpers_tables import synthetic_table, synthetic_tracks
 
@@ -42,6 +43,8 @@ def test_train_then_evaluate(data, tmp_path):
     assert "type=pedestrian" in r.output
     rows = json.loads((tmp_path / "ev" / "evaluation.json").read_text())["rows"]
     assert rows[0]["ade"] > 0 and rows[0]["agents"] > 0
+    again = _run("evaluate", "--model-dir", str(out), "--data", str(data), "--k", "5")
+    assert again.output == r.output  # seeded: identical metrics
 
 
 def test_bench_quick_prints_table1_and_caches(data, tmp_path):
@@ -131,3 +134,10 @@ def test_zoo_configs_are_valid_for_their_models():
         train_config_for(name, sections, quick=True)
         assert zoo.config_path(name).is_file(), f"zoo/{name}.toml missing"
         assert zoo.config_path(name).with_suffix(".md").is_file(), f"zoo/{name}.md (model card) missing"
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error when CUDA is absent")
+def test_device_cuda_without_cuda_is_an_error(data, tmp_path):
+    r = _run("train", "--model", "red", "--data", str(data), "--out", str(tmp_path / "o"), "--device", "cuda",
+             "--epochs", "1")
+    assert r.exit_code == 2 and "no CUDA device is available" in r.output

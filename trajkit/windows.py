@@ -76,6 +76,13 @@ class _Rows:
     scene_dataset: list[str]
     scene_test_fold: np.ndarray  # int per scene code
 
+    @property
+    def n_agent_codes(self) -> int:
+        """Number of global agent codes (codes are 0..n-1), cached."""
+        if not hasattr(self, "_n_codes"):
+            self._n_codes = int(self.agent.max()) + 1 if len(self.agent) else 1
+        return self._n_codes
+
 
 @dataclass
 class WindowSet:
@@ -178,7 +185,7 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
 
     nc = ~ctrl
     wid, step, ridx = wid[nc], step[nc], ridx[nc]
-    n_codes = int(rows.agent.max()) + 1 if len(rows.agent) else 1
+    n_codes = rows.n_agent_codes
     key = wid.astype(np.int64) * n_codes + rows.agent[ridx]
     # the window's agents are those present in an observed step (decided by the past alone)
     obs_keys = np.unique(key[step < obs])
