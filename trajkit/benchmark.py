@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 import time
@@ -95,16 +96,18 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
             model.to(cfg.device)
         info.update(cached=True, fit_s=0.0, load_s=round(time.perf_counter() - t0, 3))
         return model, info
-    model = cls(sections["model"])
-    t0 = time.perf_counter()
-    history = model.fit(splits.train, splits.val, tcfg)
-    info.update(cached=False, fit_s=round(time.perf_counter() - t0, 3), epochs=len(history))
-    wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
-    if wps:
-        info["train_windows_per_s"] = round(sum(wps) / len(wps), 1)
     ensure_writable_dir(cache)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=cache))
+    os.chmod(tmp, 0o755)
     try:
+        model = cls(sections["model"])
+        tcfg.out_dir = str(tmp)  # checkpoint and train_log.jsonl travel with the cached model
+        t0 = time.perf_counter()
+        history = model.fit(splits.train, splits.val, tcfg)
+        info.update(cached=False, fit_s=round(time.perf_counter() - t0, 3), epochs=len(history))
+        wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
+        if wps:
+            info["train_windows_per_s"] = round(sum(wps) / len(wps), 1)
         model.save(tmp)
         if target.exists():
             shutil.rmtree(target)
