@@ -100,16 +100,18 @@ class GroupedLSTMCell(torch.nn.Module):
 
 def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int, inplace: bool = False
                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g); `inplace` (no autograd) reuses
-    the gates' memory."""
+    """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g). `inplace` (no autograd) reuses
+    the gates' memory; with autograd the gates are split once (slicing would zero-fill a full-size gradient per
+    slice in the backward pass)."""
     if inplace:
         sig = gates[:, : 3 * hidden].sigmoid_()
         g = gates[:, 3 * hidden :].tanh_()
+        i, f, o = sig[:, :hidden], sig[:, hidden : 2 * hidden], sig[:, 2 * hidden :]
     else:
-        sig = torch.sigmoid(gates[:, : 3 * hidden])
-        g = torch.tanh(gates[:, 3 * hidden :])
-    c_new = torch.addcmul(sig[:, hidden : 2 * hidden] * c, sig[:, :hidden], g)
-    h_new = sig[:, 2 * hidden :] * torch.tanh(c_new)
+        i, f, o, g = gates.split(hidden, dim=1)
+        i, f, o, g = torch.sigmoid(i), torch.sigmoid(f), torch.sigmoid(o), torch.tanh(g)
+    c_new = torch.addcmul(f * c, i, g)
+    h_new = o * torch.tanh(c_new)
     return h_new, c_new
 
 

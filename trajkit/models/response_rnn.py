@@ -287,8 +287,9 @@ class ResponseRNNNet(torch.nn.Module):
 
         state = [pos.new_zeros(rb, he), pos.new_zeros(rb, he), pos.new_zeros(rn, hn), pos.new_zeros(rn, hn)]
         hs: list[torch.Tensor] = []
+        emb_e_steps, emb_x_steps = emb_e_all.unbind(0), emb_x_all.unbind(0)  # one backward node, not one per step
         for t in range(t0):
-            step(emb_e_all[t], t, emb_x_all[t], state)
+            step(emb_e_steps[t], t, emb_x_steps[t], state)
             if t >= outputs_from:
                 hs.append(state[2])
         outs = [head(torch.stack(hs))] if hs else []
