@@ -10,7 +10,7 @@ import torch
 
 from trajkit import zoo
 from trajkit.batch import TYPE_INDEX, Batch
-from trajkit.models import grouped
+from trajkit.models import grouped, response_rnn
 from trajkit.models.response_rnn import RRNNPos, RRNNVel, batch_graph, gaussian_params, node_index
 from trajkit.scenes import crowd_batch
 
@@ -161,10 +161,13 @@ def _model(cls, **config):
 
 
 @pytest.mark.parametrize("cls", [RRNNPos, RRNNVel])
-@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded"])
+@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded", "index"])
 def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
     if config == "padded":  # force the padded layout (one bmm per step) rather than the sorted one
         monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
+        config = {}
+    if config == "index":  # force the roll-out's edge inputs by index lookups rather than the dense matrix
+        monkeypatch.setattr(response_rnn, "INCIDENCE_DENSE_LIMIT", 0)
         config = {}
     model = _model(cls, **config)
     batch = _mixed_batch()

@@ -258,6 +258,7 @@ class ResponseRNNNet(torch.nn.Module):
         full_e = act.all(dim=1).tolist()
         full_n = (act_nodes | ~node.real).all(dim=1).tolist()
         some_nbr = (a_nbr.any(dim=-1) | ~act_nodes).all(dim=1).tolist()
+        all_nbr = a_nbr.flatten(1).all(dim=1).tolist()
 
         def step(emb_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
             h_e, c_e, h_n, c_n = state
@@ -271,8 +272,8 @@ class ResponseRNNNet(torch.nn.Module):
             h_t = h_e[plan.temporal_row]
             vals = h_e[plan.nbr]  # [Rn, D, He]
             u = (h_t @ att) * m_scale[t]
-            scores = torch.bmm(vals, u[:, :, None]).squeeze(-1) + neg[t]
-            w = torch.softmax(scores, dim=1)
+            scores = torch.bmm(vals, u[:, :, None]).squeeze(-1)
+            w = torch.softmax(scores if all_nbr[t] else scores + neg[t], dim=1)
             if not some_nbr[t]:
                 w = w * a_f[t]
             attended = torch.bmm(w[:, None], vals).squeeze(1)
@@ -299,22 +300,50 @@ class ResponseRNNNet(torch.nn.Module):
             last = t0 - 1
             # persisting nodes always have a previous position during the roll-out: displacements are valid
             keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None] * in_scale
+            ew_roll = ew_in * keep_in[:, :, None]  # input masks and scales folded into the embedding weights
+            inc = _incidence(plan, rn)  # edge inputs = inc @ [nodes now, robots now, nodes before, robots before]
             out = outs[0][-1] if outs else head(state[2])
-            p_prev = pos[last]
-            x_prev = p_prev[plan.node_slot]
+            x_prev = pos[last][plan.node_slot]
+            r_prev = pos[last][plan.robot_slot]
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
-                new = x_prev + mu * vscale if self.velocity else mu
-                p_cur = p_prev.index_copy(0, plan.node_slot, new).index_copy(0, plan.robot_slot, robot_roll[r])
-                both = torch.cat([p_cur, p_prev], dim=0)
-                e_in = (both[in_a] - both[in_b]) * keep_in
-                step(torch.relu(_tiny(e_in, ew_in, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
+                new = torch.addcmul(x_prev, mu, vscale) if self.velocity else mu
+                z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
+                e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
+                step(torch.relu(_tiny(e_in, ew_roll, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
                 out = head(state[2])
                 outs.append(out[None])
                 fed.append(new)
-                p_prev, x_prev = p_cur, new
+                x_prev, r_prev = new, robot_roll[r]
         raw = torch.cat(outs, dim=0) if outs else pos.new_zeros(0, rn, 5)
         return raw, (torch.stack(fed) if fed else pos.new_zeros(0, rn, 2))
+
+
+INCIDENCE_DENSE_LIMIT = 1 << 22
+"""Largest dense edge-input matrix (entries) used in a roll-out; beyond it, two index lookups per step."""
+
+
+def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """How each edge-bank row's input is made from z = [node rows now, robots now, node rows before, robots before]:
+    a dense +1/-1 matrix [Rb, len(z)] for small graphs (one matmul per step), else (plus, minus) indices into z."""
+    dev = plan.slot_a.device
+    b = int(plan.robot_slot.shape[0])
+    width = n_node_rows + b
+    col = torch.zeros(plan.n_slots + 1, dtype=torch.long, device=dev)  # slot -> column of z (trash: 0)
+    real = plan.node.real.nonzero().squeeze(1)
+    col[plan.node_slot[real]] = real
+    col[plan.robot_slot] = n_node_rows + torch.arange(b, device=dev)
+    plus = col[plan.slot_a]
+    minus = torch.where(plan.spatial, col[plan.slot_b], col[plan.slot_b] + width)
+    real_e = plan.bank.real
+    rb = int(plan.slot_a.shape[0])
+    if rb * 2 * width > INCIDENCE_DENSE_LIMIT:
+        return plus, minus
+    inc = torch.zeros(rb, 2 * width, device=dev)
+    rows = torch.arange(rb, device=dev)
+    inc[rows[real_e], plus[real_e]] += 1.0
+    inc[rows[real_e], minus[real_e]] -= 1.0
+    return inc
 
 
 def _augment(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
