@@ -335,3 +335,13 @@ def test_short_training_on_mixed_types_with_robot():
     assert model.extra["types"] == ["pedestrian", "biker", "skater"]
     pred = model.predict(splits.test.batch(range(min(8, len(splits.test)))))
     assert torch.isfinite(pred.params).all()
+
+
+def test_passes_split_by_edge_budget_give_the_same_predictions(monkeypatch):
+    model = _model(RRNNVel)
+    batch = crowd_batch(5, 4, 5, 3, types=("pedestrian", "biker"), gaps=True, seed=8)
+    whole = model.predict(batch).params
+    monkeypatch.setattr(response_rnn, "MAX_EDGES_PER_PASS", 20)  # one or two windows per pass
+    assert len(response_rnn.window_chunks(batch, 20)) > 2
+    torch.testing.assert_close(model.predict(batch).params, whole, atol=1e-6, rtol=1e-6)
+    assert model.sample(batch, 3, seed=1).shape == (3, 5, 4, 3, 2)

@@ -530,6 +530,38 @@ def training_types(train: Any, max_windows: int = 20000) -> dict[str, int]:
     return {AGENT_TYPES[i]: int(c) for i, c in enumerate(counts) if c > 0}
 
 
+MAX_EDGES_PER_PASS = 60000
+"""Prediction and sampling split a batch into passes of at most about this many edges (bounded memory)."""
+
+
+def window_chunks(batch: Batch, budget: int) -> list[slice]:
+    """Consecutive window ranges whose graphs hold at most `budget` edges each (at least one window per range),
+    sized from the observed steps only (so the split cannot depend on the future)."""
+    n = batch.mask[:, :, : batch.obs_len].any(dim=-1).sum(dim=1) + batch.robot_mask.any(dim=1).long()
+    edges = (n * n).tolist()
+    out, start, total = [], 0, 0
+    for i, e in enumerate(edges):
+        if i > start and total + e > budget:
+            out.append(slice(start, i))
+            start, total = i, 0
+        total += e
+    out.append(slice(start, len(edges)))
+    return out
+
+
+def slice_batch(batch: Batch, sl: slice) -> Batch:
+    """The windows `sl` of a batch."""
+    kw = {}
+    for name, v in batch.__dict__.items():
+        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == batch.size:
+            kw[name] = v[sl]
+        elif isinstance(v, list) and len(v) == batch.size:
+            kw[name] = v[sl]
+        else:
+            kw[name] = v
+    return Batch(**kw)
+
+
 def repeat_batch(batch: Batch, k: int) -> Batch:
     """The batch with its windows repeated k times (window index r * B + b), for k samples in one pass."""
     kw = {}
@@ -617,8 +649,9 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
         self.net.eval()
         batch = batch.to(self.device).with_robot_future(robot_future)
-        params, _ = rollout(self.net, batch, **self._args())
-        return Prediction(params=params)
+        parts = [rollout(self.net, slice_batch(batch, sl), **self._args())[0]
+                 for sl in window_chunks(batch, MAX_EDGES_PER_PASS)]
+        return Prediction(params=torch.cat(parts, dim=0))
 
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
@@ -627,8 +660,12 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         self.net.eval()
         batch = batch.to(self.device).with_robot_future(robot_future)
         g = torch.Generator().manual_seed(seed)
-        _, traj = rollout(self.net, repeat_batch(batch, k), **self._args(), sample=True, generator=g)
-        return traj.view(k, batch.size, *traj.shape[1:])
+        parts = []
+        for sl in window_chunks(batch, max(MAX_EDGES_PER_PASS // max(k, 1), 1)):
+            sub = slice_batch(batch, sl)
+            _, traj = rollout(self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g)
+            parts.append(traj.view(k, sub.size, *traj.shape[1:]))
+        return torch.cat(parts, dim=1)
 
 
 @zoo.register("rrnn_vel")
