@@ -22,7 +22,17 @@ from trajkit import zoo
 from trajkit.batch import Batch, Prediction
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
-from trajkit.models.response_rnn import default_params, draw, gaussian_params, repeat_batch
+from trajkit.models.response_rnn import (
+    default_params,
+    draw,
+    gaussian_params,
+    repeat_batch,
+    slice_batch,
+    window_chunks,
+)
+
+MAX_PAIRS_PER_PASS = 60000
+"""Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
 
 
 def grid_cells(pos_m: torch.Tensor, active: torch.Tensor, grid: int, extent: float) -> torch.Tensor:
@@ -171,8 +181,9 @@ class SocialLSTM(TorchTrajectoryModel):
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll out batch.pred_len steps feeding back the predicted means (the robot's plan is not used)."""
         self.net.eval()
-        params, _ = self._rollout(batch.to(self.device))
-        return Prediction(params=params)
+        batch = batch.to(self.device)
+        parts = [self._rollout(slice_batch(batch, sl))[0] for sl in window_chunks(batch, MAX_PAIRS_PER_PASS)]
+        return Prediction(params=torch.cat(parts, dim=0))
 
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
@@ -181,5 +192,9 @@ class SocialLSTM(TorchTrajectoryModel):
         self.net.eval()
         batch = batch.to(self.device)
         g = torch.Generator().manual_seed(seed)
-        _, traj = self._rollout(repeat_batch(batch, k), sample=True, generator=g)
-        return traj.view(k, batch.size, *traj.shape[1:])
+        parts = []
+        for sl in window_chunks(batch, max(MAX_PAIRS_PER_PASS // max(k, 1), 1)):
+            sub = slice_batch(batch, sl)
+            _, traj = self._rollout(repeat_batch(sub, k), sample=True, generator=g)
+            parts.append(traj.view(k, sub.size, *traj.shape[1:]))
+        return torch.cat(parts, dim=1)
