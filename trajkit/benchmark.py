@@ -44,6 +44,8 @@ class BenchConfig:
     seed: int = 0
     k: int = 20
     device: str = "cpu"
+    epochs: int | None = None
+    max_train_windows: int | None = None
 
 
 def parse_models(spec: str) -> list[str]:
@@ -83,7 +85,8 @@ def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], s
 def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tuple[TrajectoryModel, dict[str, Any]]:
     """The trained model of `name` for these splits: from the cache when its key matches, else trained and cached."""
     sections = zoo.load_config(name)
-    tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device)
+    tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
+                            max_train_windows=cfg.max_train_windows)
     spec = asdict(splits.train.spec)
     key = cache_key(name, sections["model"], tcfg.identity(), spec, splits.train.data_hash)
     target = cache / f"{name}-p{spec['pred_len']}-{key}"
@@ -145,7 +148,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
                 results.append({"model": name, "display": model.display_name, "horizon": h,
                                 **{k: r[k] for k in ("dataset", "agents", *METRICS)}})
     table = table1(results, cfg.models, cfg.horizons)
-    report = {"data": str(cfg.data), "data_hash": data_hash, "quick": cfg.quick, "models": cfg.models,
+    report = {"data": str(cfg.data), "data_hash": data_hash, "quick": cfg.quick, "epochs": cfg.epochs,
+              "max_train_windows": cfg.max_train_windows, "models": cfg.models,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table)
     write_text_atomic(out / "table1.md", md)

@@ -156,13 +156,16 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True)
+@click.option("--epochs", type=int, default=None, help="Override every model's training epochs.")
+@click.option("--max-train-windows", type=int, default=None, help="Override every model's training-window cap.")
 def bench_cmd(models_spec: str, data: str, horizons: str, quick: bool, out: str, cache: str | None, seed: int,
-              device: str) -> None:
+              device: str, epochs: int | None, max_train_windows: int | None) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
     from trajkit.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
     cfg = BenchConfig(data=data, models=parse_models(models_spec), horizons=parse_horizons(horizons), quick=quick,
-                      out=out, cache=cache, seed=seed, device=device)
+                      out=out, cache=cache, seed=seed, device=device, epochs=epochs,
+                      max_train_windows=max_train_windows)
     report = run_bench(cfg)
     click.echo(report["markdown"])
     click.echo(timings_markdown(report["timings"]))
