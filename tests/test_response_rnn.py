@@ -345,3 +345,19 @@ def test_passes_split_by_edge_budget_give_the_same_predictions(monkeypatch):
     assert len(response_rnn.window_chunks(batch, 20)) > 2
     torch.testing.assert_close(model.predict(batch).params, whole, atol=1e-6, rtol=1e-6)
     assert model.sample(batch, 3, seed=1).shape == (3, 5, 4, 3, 2)
+
+
+@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, "padded"])
+def test_samples_share_the_observed_steps_exactly(config, monkeypatch):
+    if config == "padded":
+        monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
+        config = {}
+    model = _model(RRNNVel, **config)
+    batch = _mixed_batch()
+    args = model._args()
+    with torch.no_grad():
+        rep = response_rnn.repeat_batch(batch, 4)
+        a = response_rnn.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3))
+        b = response_rnn.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3),
+                                 shared=(batch, 4))
+    torch.testing.assert_close(a[1], b[1], atol=1e-5, rtol=1e-5)

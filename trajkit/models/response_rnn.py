@@ -207,8 +207,12 @@ class ResponseRNNNet(torch.nn.Module):
     def run(self, plan: GraphPlan, pos: torch.Tensor, act: torch.Tensor, in_keep: torch.Tensor,
             in_scale: torch.Tensor, vscale: torch.Tensor, n_roll: int = 0, robot_roll: torch.Tensor | None = None,
             outputs_from: int = 0, sample: bool = False,
-            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            generator: torch.Generator | None = None, start: tuple[list[torch.Tensor], torch.Tensor] | None = None,
+            keep_state: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the graph over T0 given steps, then `n_roll` steps fed with its own predictions.
+
+        `start` = (state [h_e, c_e, h_n, c_n], last output [Rn, 5]) skips the given steps (their states were computed
+        elsewhere, e.g. once for k samples); `keep_state` stores the final (state, output) in `self.last_state`.
 
         pos [T0, S + 1, 2] standardised slot positions (robot slots hold R^{t+1}); act [T0, Rb] bank rows active;
         in_keep [T0, Rb] multiplier of each edge input (0 for an invalid displacement or an ablated robot input);
@@ -248,8 +252,9 @@ class ResponseRNNNet(torch.nn.Module):
         both = torch.cat([pos, prev], dim=1)  # [T0, 2(S+1), 2]
         in_a, in_b = plan.in_a, plan.in_b
         e_in = (both[:, in_a] - both[:, in_b]) * (in_keep[..., None] * in_scale)
-        emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
-        emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
+        if start is None:
+            emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
+            emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
         m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
@@ -288,12 +293,18 @@ class ResponseRNNNet(torch.nn.Module):
 
         state = [pos.new_zeros(rb, he), pos.new_zeros(rb, he), pos.new_zeros(rn, hn), pos.new_zeros(rn, hn)]
         hs: list[torch.Tensor] = []
-        emb_e_steps, emb_x_steps = emb_e_all.unbind(0), emb_x_all.unbind(0)  # one backward node, not one per step
-        for t in range(t0):
-            step(emb_e_steps[t], t, emb_x_steps[t], state)
-            if t >= outputs_from:
-                hs.append(state[2])
-        outs = [head(torch.stack(hs))] if hs else []
+        if start is None:
+            emb_e_steps, emb_x_steps = emb_e_all.unbind(0), emb_x_all.unbind(0)  # one backward node, not one per step
+            for t in range(t0):
+                step(emb_e_steps[t], t, emb_x_steps[t], state)
+                if t >= outputs_from:
+                    hs.append(state[2])
+            outs = [head(torch.stack(hs))] if hs else []
+        else:
+            state = list(start[0])
+            outs = [start[1][None]]
+        if keep_state:
+            self.last_state = ([x for x in state], outs[0][-1] if outs else head(state[2]))
         fed: list[torch.Tensor] = []
         if n_roll:
             assert robot_roll is not None
@@ -437,19 +448,52 @@ def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tenso
     return rows, slot // m, slot % m
 
 
+def shared_start(net: ResponseRNNNet, batch: Batch, k: int, gi_k: GraphInputs, **graph_kw: Any
+                 ) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """The states after the observed steps for `repeat_batch(batch, k)` (whose graph inputs are `gi_k`), computed
+    once on `batch` and copied to the k copies' rows: the observation is the same for every sample."""
+    obs = batch.obs_len
+    gi = batch_graph(batch, steps=obs, impl=net.impl, n_types=net.n_types, **graph_kw)
+    gi.run(net, outputs_from=obs - 1, keep_state=True)
+    (h_e, c_e, h_n, c_n), out = net.last_state
+    p1, pk = gi.plan, gi_k.plan
+    s1 = p1.n_slots
+    dev = h_e.device
+
+    def orig(slot: torch.Tensor) -> torch.Tensor:  # a copy's slot -> the original slot (trash -> trash)
+        return torch.where(slot == pk.n_slots, torch.full_like(slot, s1), slot % s1)
+
+    row_of_slot = torch.zeros(s1 + 1, dtype=torch.long, device=dev)
+    real_n = p1.node.real.nonzero().squeeze(1)
+    row_of_slot[p1.node_slot[real_n]] = real_n
+    node_map = torch.where(pk.node.real, row_of_slot[orig(pk.node_slot)], 0)
+    real_b = p1.bank.real.nonzero().squeeze(1)
+    keys = p1.slot_a[real_b] * (s1 + 1) + p1.slot_b[real_b]
+    order = torch.argsort(keys)
+    keys_k = orig(pk.slot_a) * (s1 + 1) + orig(pk.slot_b)
+    pos_k = torch.searchsorted(keys[order], keys_k).clamp(max=max(len(keys) - 1, 0))
+    bank_map = torch.where(pk.bank.real, real_b[order][pos_k] if len(keys) else torch.zeros_like(pos_k), 0)
+    return [h_e[bank_map], c_e[bank_map], h_n[node_map], c_n[node_map]], out[node_map]
+
+
 def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
             radius: float | None = None, zero_robot: bool = False, vscale: torch.Tensor | None = None,
-            sample: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            sample: bool = False, generator: torch.Generator | None = None, shared: tuple[Batch, int] | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Predict batch.pred_len steps from the observed steps and the robot's plan: (Prediction params [B, N, P, 5]
     in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`).
     vscale [2]: the velocity unit in standardised units (RRNN-Vel outputs are in it)."""
     obs, pred = batch.obs_len, batch.pred_len
     b, n = batch.types.shape
     gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale)
+    start = None
+    if shared is not None:  # batch = repeat_batch(shared[0], shared[1]): run the observed steps once
+        start = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std, radius=radius,
+                             zero_robot=zero_robot, vscale=vscale)
     vscale = gi.vscale
     robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
     raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, outputs_from=obs - 1, sample=sample,
-                      generator=generator)
+                      generator=generator, start=start)
     rows, wb, wi = node_index(gi.plan)
     p = gaussian_params(raw[:, rows])  # [P, Nn, 5] standardised
     fed = fed[:, rows]
@@ -663,7 +707,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         parts = []
         for sl in window_chunks(batch, max(MAX_EDGES_PER_PASS // max(k, 1), 1)):
             sub = slice_batch(batch, sl)
-            _, traj = rollout(self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g)
+            _, traj = rollout(self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g,
+                              shared=(sub, k))
             parts.append(traj.view(k, sub.size, *traj.shape[1:]))
         return torch.cat(parts, dim=1)
 
