@@ -26,23 +26,32 @@ TYPES = ["pedestrian", "biker", "car"]  # + the robot: 4 types, 16 ordered type 
 MIXED = ("pedestrian", "biker", "car", "pedestrian", "pedestrian")
 
 
+CPU_TIMES: list[float] = []
+
+
 def median_ms(fn: Callable[[], object], calls: int, warmup: int = 5) -> float:
-    """Median wall time of fn() in milliseconds."""
+    """Median wall time of fn() in milliseconds; the median CPU time of the calling thread goes to CPU_TIMES (with
+    one torch thread it is the time the call would take on an idle core: the machine is shared)."""
     for _ in range(warmup):
         fn()
-    ts = []
+    ts, cs = [], []
     for _ in range(calls):
+        c = time.thread_time()
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
+        cs.append(time.thread_time() - c)
+    CPU_TIMES.append(statistics.median(cs) * 1e3)
     return statistics.median(ts) * 1e3
 
 
 def line(label: str, ms: float, baseline: tuple[str, float] | None = None) -> str:
-    """One result line, with the speed-up against a named baseline."""
+    """One result line, with the speed-up against a named baseline, and the thread's CPU time."""
     s = f"{label}: {ms:.2f} ms median"
     if baseline:
         s += f"  ({baseline[1] / ms:.1f}x faster than {baseline[0]} {baseline[1]:g} ms)"
+    if CPU_TIMES and torch.get_num_threads() == 1:
+        s += f"  [thread CPU time {CPU_TIMES[-1]:.2f} ms]"
     return s
 
 
@@ -64,7 +73,7 @@ def latency(args: argparse.Namespace) -> None:
             ms = median_ms(lambda m=m, b=b: m.predict(b), calls)
             print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper), flush=True)
             if impl == "grouped" and comp == "pedestrians":
-                print(line("    same, vs", ms, srnn5), flush=True)
+                print(f"    = {srnn5[1] / ms:.1f}x faster than {srnn5[0]} {srnn5[1]:g} ms", flush=True)
     m = model("rrnn_vel")
     b50 = crowd_batch(1, 50, OBS, PRED, types=MIXED, extent=20.0, seed=2)
     n50 = max(calls // 5, 5)
@@ -81,7 +90,7 @@ def latency(args: argparse.Namespace) -> None:
             ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
             print(line(f"SLSTM {n} agents 20 steps", ms, base), flush=True)
             if n == 5:
-                print(line("    same, vs", ms, ("the paper's S-LSTM", 300.0)), flush=True)
+                print(f"    = {300.0 / ms:.1f}x faster than the paper's S-LSTM 300 ms", flush=True)
 
 
 def throughput(args: argparse.Namespace) -> None:
@@ -117,7 +126,11 @@ def main() -> None:
     if args.quick:
         args.calls = min(args.calls, 20)
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU", flush=True)
+    import os
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU, load average {load:.2f} "
+          f"on {os.cpu_count()} cores", flush=True)
     if args.only in (None, "latency"):
         latency(args)
     if args.only in (None, "throughput"):

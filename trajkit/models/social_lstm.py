@@ -45,8 +45,8 @@ def grid_cells(pos_m: torch.Tensor, active: torch.Tensor, grid: int, extent: flo
     eye = torch.eye(n, dtype=torch.bool, device=pos_m.device)
     ok = inside & active[..., :, None] & active[..., None, :] & ~eye
     idx = (cell[..., 0] * grid + cell[..., 1]).clamp(0, grid * grid - 1)
-    onehot = torch.nn.functional.one_hot(idx, grid * grid).to(pos_m.dtype)
-    return onehot * ok[..., None].to(pos_m.dtype)
+    onehot = pos_m.new_zeros(*idx.shape, grid * grid)
+    return onehot.scatter_(-1, idx[..., None], ok[..., None].to(pos_m.dtype))
 
 
 class SocialLSTMNet(nn.Module):
@@ -60,11 +60,19 @@ class SocialLSTMNet(nn.Module):
         self.cell = nn.LSTMCell(embed + social_embed, hidden)
         self.head = nn.Linear(hidden, 5)
 
-    def pool(self, onehot: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed]."""
+    def pool_weight(self) -> torch.Tensor:
+        """The social embedding's weight rearranged [H, C * D] for `pool` (once per pass)."""
+        c = self.grid * self.grid
+        return self.social.weight.view(-1, c, self.hidden).permute(2, 1, 0).reshape(self.hidden, -1)
+
+    def pool(self, onehot: torch.Tensor, h: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed].
+
+        relu(W . H_i + b) with H_i[c] = sum_j onehot[i, j, c] h_j, computed as sum_{j, c} onehot[i, j, c] (W_c h_j):
+        one matmul for every agent's per-cell projections and one bmm, never the [N, C * H] social tensor."""
         b, n, _, c = onehot.shape
-        pooled = torch.einsum("bijc,bjh->bich", onehot, h).reshape(b, n, c * self.hidden)
-        return torch.relu(self.social(pooled))
+        proj = (h.reshape(b * n, self.hidden) @ w).view(b, n * c, -1)
+        return torch.relu(torch.baddbmm(self.social.bias, onehot.reshape(b, n, n * c), proj))
 
     def run(self, pos_std: torch.Tensor, pos_m: torch.Tensor, active: torch.Tensor, extent: float, n_roll: int = 0,
             roll_active: torch.Tensor | None = None, unit: torch.Tensor | None = None,
@@ -82,9 +90,10 @@ class SocialLSTMNet(nn.Module):
         c = pos_std.new_zeros(b * n, self.hidden)
         hs: list[torch.Tensor] = []
         act_list = active.all(dim=1).all(dim=0).tolist()
+        w_pool = self.pool_weight()
 
         def step(emb: torch.Tensor, onehot: torch.Tensor, act: torch.Tensor | None, h: torch.Tensor, c: torch.Tensor):
-            soc = self.pool(onehot, h.view(b, n, -1))
+            soc = self.pool(onehot, h.view(b, n, -1), w_pool)
             h1, c1 = self.cell(torch.cat([emb, soc], dim=-1).view(b * n, -1), (h, c))
             if act is None:
                 return h1, c1
