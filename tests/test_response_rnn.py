@@ -14,7 +14,15 @@ from trajkit.models import grouped, response_rnn
 from trajkit.models.response_rnn import RRNNPos, RRNNVel, batch_graph, gaussian_params, node_index
 from trajkit.scenes import crowd_batch
 
-torch.set_num_threads(1)
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """One torch thread for this module (small tensors, shared 2-core machines); restored afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
 TYPES = ["pedestrian", "biker", "car"]
 
 
@@ -242,7 +250,7 @@ def _two_futures(b: int = 48, seed: int = 5):
     agent paths under each future (simulated), and both futures."""
     import numpy as np
 
-    from trajkit.scenes import _batch, simulate_avoidance
+    from trajkit.scenes import make_batch, simulate_avoidance
 
     rng = np.random.default_rng(seed)
     agents = rng.uniform(-1.0, 1.0, (b, 3, 2))
@@ -258,7 +266,7 @@ def _two_futures(b: int = 48, seed: int = 5):
     truths = [simulate_avoidance(agents, np.concatenate([past, f], axis=1)) for f in futures]
     robot = np.concatenate([past, futures[0]], axis=1)
     types = np.full((b, 3), TYPE_INDEX["pedestrian"])
-    batch = _batch(truths[0], np.ones((b, 3, OBS + PRED), bool), types, robot, np.ones((b, OBS + PRED), bool), OBS,
+    batch = make_batch(truths[0], np.ones((b, 3, OBS + PRED), bool), types, robot, np.ones((b, OBS + PRED), bool), OBS,
                    PRED)
     return batch, [torch.tensor(f, dtype=torch.float32) for f in futures], [torch.tensor(t) for t in truths]
 

@@ -41,7 +41,7 @@ def crowd_batch(b: int, n: int, obs_len: int, pred_len: int, types: Sequence[str
         rv = rv / np.linalg.norm(rv, axis=-1, keepdims=True)
         rp = r0 + rv * np.arange(t_len)[None, :, None] * dt
         rm[:] = True
-    return _batch(pos * mask[..., None], mask, np.broadcast_to(type_ids, (b, n)), rp, rm, obs_len, pred_len)
+    return make_batch(pos * mask[..., None], mask, np.broadcast_to(type_ids, (b, n)), rp, rm, obs_len, pred_len)
 
 
 def simulate_avoidance(agents: np.ndarray, robot: np.ndarray, push: float = 1.5) -> np.ndarray:
@@ -66,17 +66,6 @@ def crossing_paths(b: int, t_len: int, rng: np.random.Generator, speed: float = 
     u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
     k = np.arange(t_len)[None, :, None] - lead
     return aim[:, None] + u[:, None] * speed * k / GRID_HZ
-
-
-def avoidance_batch(b: int, n: int, obs_len: int, pred_len: int, seed: int = 0, push: float = 1.5) -> Batch:
-    """Windows of `n` pedestrians near the origin and a robot driving straight through them (simulate_avoidance)."""
-    rng = np.random.default_rng(seed)
-    t_len = obs_len + pred_len
-    agents = rng.uniform(-2.0, 2.0, (b, n, 2))
-    robot = crossing_paths(b, t_len, rng, lead=obs_len + 2)
-    pos = simulate_avoidance(agents, robot, push)
-    types = np.full((b, n), TYPE_INDEX["pedestrian"])
-    return _batch(pos, np.ones((b, n, t_len), bool), types, robot, np.ones((b, t_len), bool), obs_len, pred_len)
 
 
 def avoidance_tracks(n_passes: int, n_agents: int = 3, pass_s: float = 4.0, seed: int = 0, push: float = 1.5,
@@ -111,15 +100,10 @@ def response_step(agents: np.ndarray, robot_next: np.ndarray, push: float = 1.5)
     return push * np.exp(-d / 1.5) * away / d
 
 
-def straight_path(start: torch.Tensor, velocity: torch.Tensor, steps: int) -> torch.Tensor:
-    """A straight planned path [B, steps, 2] from `start` [B, 2] at `velocity` [B, 2] m/s, sampled at 15 Hz."""
-    k = torch.arange(1, steps + 1, dtype=start.dtype, device=start.device)[None, :, None]
-    return start[:, None] + velocity[:, None] * k / GRID_HZ
-
-
-def _batch(pos: np.ndarray, mask: np.ndarray, types: np.ndarray, robot_pos: np.ndarray, robot_mask: np.ndarray,
+def make_batch(pos: np.ndarray, mask: np.ndarray, types: np.ndarray, robot_pos: np.ndarray, robot_mask: np.ndarray,
            obs_len: int, pred_len: int) -> Batch:
-    """A Batch from numpy arrays (targets by the paper's rule)."""
+    """A Batch from numpy arrays: pos [B, N, T, 2] metres, mask [B, N, T], types [B, N] (TYPE_INDEX), robot path and
+    mask; targets by the paper's rule (present at the last observed step and in >= 50% of the observed steps)."""
     m = torch.from_numpy(np.ascontiguousarray(mask))
     obs = m[:, :, :obs_len]
     target = obs[:, :, -1] & (obs.float().mean(dim=-1) >= 0.5)
