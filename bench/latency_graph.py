@@ -74,11 +74,12 @@ def latency(args: argparse.Namespace) -> None:
             print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper), flush=True)
             if impl == "grouped" and comp == "pedestrians":
                 print(f"    = {srnn5[1] / ms:.1f}x faster than {srnn5[0]} {srnn5[1]:g} ms", flush=True)
-    m = model("rrnn_vel")
     b50 = crowd_batch(1, 50, OBS, PRED, types=MIXED, extent=20.0, seed=2)
     n50 = max(calls // 5, 5)
-    ms = median_ms(lambda: m.predict(b50), n50, warmup=2)
-    print(line("ResponseRNN 50 agents 20 steps (full graph, mixed types)", ms, srnn50), flush=True)
+    for impl in ("loop", "grouped"):
+        m = model("rrnn_vel", impl=impl)
+        ms = median_ms(lambda m=m: m.predict(b50), n50, warmup=2)
+        print(line(f"ResponseRNN 50 agents 20 steps (full graph, mixed types, impl={impl})", ms, srnn50), flush=True)
     for r in (4.0, 2.0):
         mr = model("rrnn_vel", radius=r)
         ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
