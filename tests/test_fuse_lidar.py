@@ -1,0 +1,129 @@
+"""The ARATH fusion pipeline on small simulated bags: tracks checked against the simulator's truth, ROS1 and ROS2
+giving the same table, and the perception / tracking pieces on their own."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from arath_helpers import small_bag
+from click.testing import CliRunner
+
+from trajkit.arath import fuse_bag, fuse_lidar, load_spec
+from trajkit.cli import main
+from trajkit.perception import PerceptionSettings, association_scores, cluster, obstacles, summarise
+from trajkit.schema import read_table
+from trajkit.track_eval import evaluate
+from trajkit.tracking import Tracker, TrackerSettings
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("fuse")
+    return {"ros1": small_bag(d, "ros1"), "ros2": small_bag(d, "ros2", "mcap")}
+
+
+@pytest.fixture(scope="module")
+def fused(bags: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("out1")
+    fuse_lidar(bags["ros1"], out)
+    return out
+
+
+def test_tracks_match_ground_truth(bags: dict[str, Path], fused: Path) -> None:
+    m = evaluate(bags["ros1"], fused)
+    assert m["MOTA"] >= 0.75, m
+    assert m["IDF1"] >= 0.75, m
+    assert m["HOTA"] >= 0.55, m
+    assert m["RMSE m"] <= 0.3, m
+    assert m["class accuracy"] >= 0.9, m
+    assert m["ground-truth objects"] > 100  # the scenario does put cows in view
+
+
+def test_table_is_canonical_with_cows_and_the_controlled_robot(fused: Path) -> None:
+    t = read_table(fused / "small.parquet")
+    df = t.df
+    assert set(df["dataset"]) == {"arath"}
+    types = df.groupby("agent_id", observed=True)["agent_type"].first().astype(str)
+    assert types.loc[0] == "robot" and (types.drop(0) == "cow").all() and len(types) >= 5
+    assert df.loc[df["agent_id"] == 0, "controlled"].all() and not df.loc[df["agent_id"] != 0, "controlled"].any()
+    assert np.allclose(np.diff(np.unique(df["t"])), 1 / 15)
+    assert sorted(df["fold"].unique()) == [0, 1, 2, 3, 4]
+    assert t.meta["counts"]["scans"] == 49 and t.meta["frames"]["lidar"] == "velodyne"
+
+
+def test_ros1_and_ros2_bags_give_the_same_tracks(bags: dict[str, Path]) -> None:
+    spec = load_spec()
+    a = fuse_bag(bags["ros1"], spec, max_scans=20)
+    b = fuse_bag(bags["ros2"], spec, max_scans=20)
+    cols = ["agent_id", "agent_type", "t", "x", "y"]
+    pd.testing.assert_frame_equal(a.tracks[cols], b.tracks[cols])
+    assert a.n_points == b.n_points
+
+
+def test_cli_fuse_then_eval_prints_metrics(bags: dict[str, Path], tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["fuse-lidar", "--bag", str(bags["ros2"]), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "o" / "small_mcap.parquet").is_file()
+    r = CliRunner().invoke(main, ["eval-tracks", "--bag", str(bags["ros2"]), "--tracks", str(tmp_path / "o"),
+                                  "--report", str(tmp_path / "m.md")])
+    assert r.exit_code == 0, r.output
+    mota = float(next(line for line in r.output.splitlines() if line.startswith("MOTA ")).split()[1])
+    assert mota >= 0.75
+    assert "| IDF1 |" in (tmp_path / "m.md").read_text()
+
+
+def _terrain(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return 0.05 * x - 0.03 * y + 0.5 * np.exp(-((x - 6) ** 2 + (y - 2) ** 2) / 18.0)
+
+
+def test_grid_ground_extraction_copes_with_slope_and_bumps() -> None:
+    rng = np.random.default_rng(0)
+    r = np.sqrt(rng.uniform(3**2, 15**2, 20000))
+    a = rng.uniform(0, 2 * np.pi, 20000)
+    gx, gy = r * np.cos(a), r * np.sin(a)
+    ground = np.column_stack([gx, gy, _terrain(gx, gy) + rng.normal(0, 0.02, 20000)])
+    # two "animals": boxes of points 0.6..1.3 m above the local ground, one at 13 m with no ground under it
+    objs = []
+    for cx, cy in ((7.0, 2.0), (-12.5, 5.0)):
+        ox, oy = cx + rng.uniform(-1, 1, 300), cy + rng.uniform(-0.4, 0.4, 300)
+        objs.append(np.column_stack([ox, oy, _terrain(ox, oy) + rng.uniform(0.6, 1.3, 300)]))
+    pts = np.concatenate([ground] + objs)
+    s = PerceptionSettings()
+    is_obst, h = obstacles(pts, s)
+    assert is_obst[:20000].mean() < 0.005
+    assert is_obst[20000:].mean() > 0.9
+    labels, cpts = cluster(pts[is_obst], s)
+    cl = summarise(labels, cpts, h[is_obst], np.zeros(2), s)
+    assert len(cl) == 2
+    # one plane is not enough on this ground: RANSAC keeps more of it as obstacles
+    plane = PerceptionSettings(ground_method="plane")
+    assert obstacles(pts, plane)[0][:20000].mean() > is_obst[:20000].mean()
+
+
+def test_association_uses_column_overlap_when_rows_overlap() -> None:
+    clusters = np.array([[100, 200, 200, 230], [400, 200, 500, 230]], float)
+    dets = np.array([[95, 150, 205, 300], [100, 400, 200, 500]], float)
+    sc = association_scores(clusters, dets)
+    assert sc[0, 0] > 0.9  # same columns, rows overlap (sparse LiDAR rows inside the box)
+    assert sc[0, 1] == 0.0  # same columns but no row overlap
+    assert sc[1, 0] == 0.0
+
+
+def test_tracker_keeps_identities_through_a_crossing_and_votes_classes() -> None:
+    tr = Tracker(TrackerSettings())
+    rng = np.random.default_rng(0)
+    for k in range(60):
+        t = k * 0.1
+        z = np.array([[t * 1.0, 0.0], [6.0 - t * 1.0, 0.8]]) + rng.normal(0, 0.05, (2, 2))
+        if k == 30:
+            z = z[:1]  # one missed detection
+        cls = ["cow", "horse" if k % 5 == 0 else None][: len(z)]
+        tr.step(int(t * 1e9), z, cls)
+    tracks = tr.tracks()
+    assert len(tracks) == 2
+    assert [t.label for t in tracks] == ["cow", "horse"]
+    ends = [t.history[-1][1] for t in tracks]
+    assert ends[0] > 5.0 and ends[1] < 1.0  # each track followed its own target

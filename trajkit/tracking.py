@@ -1,0 +1,165 @@
+"""Multi-object tracking of cluster centres: a constant-velocity Kalman filter per track (state x, y, vx, vy in
+the world frame), Hungarian assignment (scipy) inside a Mahalanobis gate, birth/confirmation/death rules and
+class voting over each track's life.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from trajkit.errors import TrajkitError
+
+UNKNOWN = "unknown"
+
+
+@dataclass
+class TrackerSettings:
+    """Tracker parameters (the `[tracking]` table of pipelines/arath.toml)."""
+
+    accel_std: float = 0.8
+    meas_std_m: float = 0.15
+    gate_m: float = 2.0
+    confirm_hits: int = 3
+    max_misses: int = 300
+    init_speed_std: float = 1.0
+    coast_damping: float = 0.9
+    coast_gate_growth_mps: float = 0.2
+    max_gate_m: float = 3.0
+    extra: dict = field(default_factory=dict)
+
+    def check(self) -> None:
+        """Refuse impossible settings."""
+        if self.gate_m <= 0 or self.meas_std_m <= 0 or self.confirm_hits < 1 or self.max_misses < 0:
+            raise TrajkitError("tracking: gate_m, meas_std_m > 0, confirm_hits >= 1 and max_misses >= 0 required")
+
+
+@dataclass
+class Track:
+    """One track: its id, filter state, counters, class votes and the filtered positions it was updated at."""
+
+    tid: int
+    x: np.ndarray
+    p: np.ndarray
+    hits: int = 1
+    misses: int = 0
+    confirmed: bool = False
+    votes: Counter = field(default_factory=Counter)
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        """The class voted most often over the track's life (ties: alphabetical), or 'unknown'."""
+        if not self.votes:
+            return UNKNOWN
+        best = max(self.votes.values())
+        return sorted(c for c, v in self.votes.items() if v == best)[0]
+
+
+class Tracker:
+    """Track 2D centres over scans: `step(stamp_ns, centres, classes)`, then `tracks()` when done."""
+
+    def __init__(self, s: TrackerSettings):
+        s.check()
+        self.s = s
+        self.live: list[Track] = []
+        self.done: list[Track] = []
+        self.next_id = 0
+        self.last_ns: int | None = None
+        self.prev_dt: float | None = None
+
+    def _predict(self, dt: float) -> None:
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = dt
+        q1 = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) * self.s.accel_std**2
+        q = np.zeros((4, 4))
+        q[np.ix_([0, 2], [0, 2])] = q1
+        q[np.ix_([1, 3], [1, 3])] = q1
+        for t in self.live:
+            if t.misses > 0:  # coasting: a grazing animal rarely keeps its speed, so let it decay
+                t.x[2:] *= self.s.coast_damping
+            t.x = f @ t.x
+            t.p = f @ t.p @ f.T + q
+
+    def step(self, stamp_ns: int, z: np.ndarray, classes: list[str | None],
+             weak: list[str | None] | None = None, weak_weight: float = 0.0) -> None:
+        """Predict all tracks to `stamp_ns`, assign the measured centres `z` (M, 2), update, birth and death.
+
+        `classes` are the detections' classes per centre (vote 1 each); `weak` optional LiDAR-shape classes
+        (vote `weak_weight` each), so camera evidence dominates whenever it exists."""
+        weak = weak if weak is not None else [None] * len(z)
+        s = self.s
+        if self.last_ns is not None:
+            self.prev_dt = (stamp_ns - self.last_ns) / 1e9
+            self._predict(self.prev_dt)
+        self.last_ns = stamp_ns
+        r = np.eye(2) * s.meas_std_m**2
+        m = len(z)
+        assigned = np.full(m, False)
+        if self.live and m:
+            pos = np.array([t.x[:2] for t in self.live])
+            sinv = np.array([np.linalg.inv(t.p[:2, :2] + r) for t in self.live])
+            diff = z[None, :, :] - pos[:, None, :]
+            maha = np.einsum("tmi,tij,tmj->tm", diff, sinv, diff)
+            eucl = np.linalg.norm(diff, axis=2)
+            dt_scan = 0.1 if self.prev_dt is None else self.prev_dt
+            misses = np.array([t.misses for t in self.live])
+            g = np.minimum(s.gate_m + s.coast_gate_growth_mps * misses * dt_scan, s.max_gate_m)
+            gate = eucl <= g[:, None]
+            # matching cascade: tracks updated at the last scan choose first, coasting ones take what is left,
+            # so a coasting track's wide gate cannot steal a neighbour's measurement
+            for stage in (misses == 0, misses > 0):
+                ti_s = np.flatnonzero(stage)
+                mi_s = np.flatnonzero(~assigned)
+                if len(ti_s) == 0 or len(mi_s) == 0:
+                    continue
+                sub_gate = gate[np.ix_(ti_s, mi_s)]
+                cost = np.where(sub_gate, maha[np.ix_(ti_s, mi_s)], 1e6)
+                rows, cols = linear_sum_assignment(cost)
+                for ri, ci in zip(rows, cols, strict=True):
+                    if not sub_gate[ri, ci]:
+                        continue
+                    t, mi = self.live[ti_s[ri]], mi_s[ci]
+                    sm = t.p[:2, :2] + r
+                    k = t.p[:, :2] @ np.linalg.inv(sm)
+                    t.x = t.x + k @ (z[mi] - t.x[:2])
+                    t.p = (np.eye(4) - k @ np.eye(2, 4)) @ t.p
+                    t.hits += 1
+                    t.misses = -1  # reset below
+                    self._vote(t, classes[mi], weak[mi], weak_weight)
+                    t.history.append((stamp_ns, float(t.x[0]), float(t.x[1])))
+                    assigned[mi] = True
+        keep: list[Track] = []
+        for t in self.live:
+            t.misses += 1
+            if t.hits >= s.confirm_hits:
+                t.confirmed = True
+            dead = t.misses > s.max_misses or (not t.confirmed and t.misses > 1)
+            if dead:
+                if t.confirmed:
+                    self.done.append(t)
+            else:
+                keep.append(t)
+        self.live = keep
+        for mi in np.flatnonzero(~assigned):
+            p0 = np.diag([s.meas_std_m**2, s.meas_std_m**2, s.init_speed_std**2, s.init_speed_std**2])
+            t = Track(self.next_id, np.array([z[mi, 0], z[mi, 1], 0.0, 0.0]), p0)
+            self._vote(t, classes[mi], weak[mi], weak_weight)
+            t.history.append((stamp_ns, float(z[mi, 0]), float(z[mi, 1])))
+            self.next_id += 1
+            self.live.append(t)
+
+    @staticmethod
+    def _vote(t: Track, cls: str | None, weak: str | None, weak_weight: float) -> None:
+        if cls is not None:
+            t.votes[cls] += 1.0
+        if weak is not None and weak_weight > 0:
+            t.votes[weak] += weak_weight
+
+    def tracks(self) -> list[Track]:
+        """All confirmed tracks (finished and still live), ordered by id."""
+        out = self.done + [t for t in self.live if t.confirmed or t.hits >= self.s.confirm_hits]
+        return sorted(out, key=lambda t: t.tid)
