@@ -42,3 +42,12 @@ bench: setup
 
 clean:
 	rm -rf $(OUT) .pytest_cache
+
+# --- ARATH: simulate a herd bag (default scenario: 40 cows, 16 beams, 120 s), fuse it into the canonical table ---
+ARATH_BAG ?= $(OUT)/arath-bags/herd.bag
+ARATH_SIM_ARGS ?= --cows 40 --duration 120 --seed 0
+.PHONY: arath-parquet
+arath-parquet: setup
+	$(BIN)/trajkit simulate herd --out $(ARATH_BAG) $(ARATH_SIM_ARGS)
+	$(BIN)/trajkit fuse-lidar --bag $(ARATH_BAG) --out $(OUT)/arath
+	$(BIN)/trajkit eval-tracks --bag $(ARATH_BAG) --tracks $(OUT)/arath --report $(OUT)/arath/eval.md

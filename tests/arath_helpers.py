@@ -9,7 +9,8 @@ from typing import Any
 from trajkit.bags import BagReader, BagWriter
 from trajkit.simulate import HerdConfig, simulate_herd
 
-SMALL = dict(n_cows=8, duration_s=5.0, seed=3, herd_radius_m=16.0, waypoints=[(-10.0, -3.0), (-2.0, 0.0), (6.0, 3.0), (10.0, -4.0)])
+SMALL = dict(n_cows=8, duration_s=5.0, seed=3, herd_radius_m=16.0,
+             waypoints=[(-10.0, -3.0), (-2.0, 0.0), (6.0, 3.0), (10.0, -4.0)])
 """A few seconds, a few cows: the robot starts among them."""
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from arath_helpers import small_bag
+from scipy.spatial.transform import Rotation
 
 from trajkit import poses
 from trajkit.bags import BagReader, BagWriter, cloud_to_xyz, header, stamp_ns, xyz_to_cloud
@@ -135,8 +136,8 @@ def test_pointcloud_layout_follows_field_offsets_and_row_padding() -> None:
 
 def test_tf_tree_composes_and_inverts_chains() -> None:
     tree = poses.TfTree()
-    a = poses.from_quat(poses.Rotation.from_euler("z", 0.3).as_quat(), [1.0, 2.0, 0.5])
-    b = poses.from_quat(poses.Rotation.from_euler("y", -0.2).as_quat(), [0.1, 0.0, 0.3])
+    a = poses.from_quat(Rotation.from_euler("z", 0.3).as_quat(), [1.0, 2.0, 0.5])
+    b = poses.from_quat(Rotation.from_euler("y", -0.2).as_quat(), [0.1, 0.0, 0.3])
     tree.add("base", "lidar", a)
     tree.add("base", "cam", b)
     p = np.array([[1.0, -2.0, 3.0]])
@@ -148,7 +149,7 @@ def test_tf_tree_composes_and_inverts_chains() -> None:
 
 
 def test_pose_track_interpolates_position_and_orientation() -> None:
-    q = np.array([poses.Rotation.from_euler("z", y).as_quat() for y in (0.0, 1.0)])
+    q = np.array([Rotation.from_euler("z", y).as_quat() for y in (0.0, 1.0)])
     pt = poses.PoseTrack(np.array([0, 1_000_000_000]), np.array([[0.0, 0, 0], [2.0, 0, 0]]), q)
     t = pt.at(np.array([250_000_000]))[0]
     assert np.allclose(t[:3, 3], [0.5, 0, 0]) and np.isclose(poses.yaw_of(t), 0.25)

@@ -22,7 +22,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trajkit import poses
-from trajkit.bags import BagReader, cloud_to_xyz, field as msg_field, stamp_ns
+from trajkit.bags import BagReader, cloud_to_xyz, stamp_ns
+from trajkit.bags import field as msg_field
 from trajkit.errors import TrajkitError
 from trajkit.io import atomic_path, ensure_writable_dir
 from trajkit.perception import (
@@ -238,7 +239,8 @@ def read_context(reader: BagReader, spec: FuseSpec) -> Context:
     dist = np.asarray(msg_field(info, "d"), np.float64)
     if not np.isfinite(k).all() or k[0, 0] <= 0:
         raise TrajkitError(f"{reader.path}: topic {tp.camera_info}: camera matrix K is not valid ({k.ravel()})")
-    odom = poses.PoseTrack(np.array(o_st, np.int64), np.array(o_xyz), np.array(o_q), source=f"{reader.path}: {tp.odometry}")
+    odom = poses.PoseTrack(np.array(o_st, np.int64), np.array(o_xyz), np.array(o_q),
+                           source=f"{reader.path}: {tp.odometry}")
     dets = Detections(np.array(d_st, np.int64), d_boxes, d_cls)
     return Context(base, lidar_frame, optical, t_base_lidar, t_base_optical, k, dist if dist.size else np.zeros(5),
                    int(info.width), int(info.height), odom, np.array(o_xyz)[:, :2], dets)
@@ -372,7 +374,8 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
         "dataset": DATASET,
         "source": {"bag": str(bag), "topics": asdict(tp), "t0_ns": t0_ns},
         "frames": {"base": ctx.base, "lidar": ctx.lidar_frame, "camera": ctx.optical_frame, "world": "odometry"},
-        "transforms": {"base_lidar": ctx.t_base_lidar.round(9).tolist(), "base_camera": ctx.t_base_optical.round(9).tolist()},
+        "transforms": {"base_lidar": ctx.t_base_lidar.round(9).tolist(),
+                       "base_camera": ctx.t_base_optical.round(9).tolist()},
         "perception": {k: v for k, v in asdict(ps).items() if k != "extra"},
         "tracking": {k: v for k, v in asdict(spec.tracking).items() if k != "extra"},
         "counts": {"scans": n_scans, "empty_scans": n_empty, "points": n_points, "associations": n_assoc,

@@ -80,7 +80,8 @@ def make(ts: Typestore, msgtype: str, **fields: Any) -> Any:
 
 def header(ts: Typestore, stamp_ns: int, frame_id: str) -> Any:
     """A std_msgs/Header for either ROS version."""
-    t = ts.types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    t = ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
     return make(ts, "std_msgs/msg/Header", stamp=t, frame_id=frame_id)
 
 

@@ -95,7 +95,7 @@ class TfTree:
             path.append(prev[path[-1]][0])
         path.reverse()  # source, ..., target
         out = np.eye(4)
-        for a, b in zip(path[:-1], path[1:], strict=True):
+        for b in path[1:]:
             t_a_b = prev[b][1]  # maps b-points into a
             out = inv(t_a_b) @ out  # a-points into b, after previous hops
         return out

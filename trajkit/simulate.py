@@ -101,7 +101,8 @@ class HerdConfig:
         if self.response not in RESPONSES:
             raise TrajkitError(f"unknown response model '{self.response}'; known: {', '.join(RESPONSES)}")
         steps = self.odom_hz / self.lidar_hz
-        if abs(steps - round(steps)) > 1e-9 or abs(self.odom_hz / self.camera_hz - round(self.odom_hz / self.camera_hz)) > 1e-9:
+        cam = self.odom_hz / self.camera_hz
+        if abs(steps - round(steps)) > 1e-9 or abs(cam - round(cam)) > 1e-9:
             raise TrajkitError("lidar_hz and camera_hz must divide odom_hz")
 
 
@@ -328,7 +329,8 @@ class Lidar:
                 continue
             half = math.asin(min(1.0, (axes.max() + 0.3) / dist))
             a0 = math.atan2(cl[1], cl[0])
-            cols = np.arange(math.floor((a0 - half) / (2 * math.pi) * a), math.ceil((a0 + half) / (2 * math.pi) * a) + 1) % a
+            lo_col = math.floor((a0 - half) / (2 * math.pi) * a)
+            cols = np.arange(lo_col, math.ceil((a0 + half) / (2 * math.pi) * a) + 1) % a
             idx = (np.arange(b)[:, None] * a + cols[None]).reshape(-1)
             cy, sy = math.cos(yaw), math.sin(yaw)
             m = np.array([[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]]) / axes[:, None]
@@ -438,8 +440,8 @@ def _tf_static(ts: Any, stamp: int) -> Any:
     out = []
     for parent, child, t in items:
         q = poses.to_quat(t)
-        tr = make(ts, "geometry_msgs/msg/Transform",
-                  translation=make(ts, "geometry_msgs/msg/Vector3", x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3])),
+        v = make(ts, "geometry_msgs/msg/Vector3", x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3]))
+        tr = make(ts, "geometry_msgs/msg/Transform", translation=v,
                   rotation=make(ts, "geometry_msgs/msg/Quaternion", x=float(q[0]), y=float(q[1]), z=float(q[2]),
                                 w=float(q[3])))
         out.append(make(ts, "geometry_msgs/msg/TransformStamped", header=header(ts, stamp, parent),
@@ -547,7 +549,8 @@ def simulate_herd(cfg: HerdConfig, out: str | Path, fmt: str = "ros1", storage: 
             noisy[:2, 3] += sensor_rng.normal(0, cfg.odom_noise_m, size=2)
             noisy[:3, :3] = Rotation.from_rotvec(sensor_rng.normal(0, cfg.odom_noise_rad, 3)).as_matrix() @ t_wb[:3, :3]
             bag.write(TOPICS["odom"], "nav_msgs/msg/Odometry", stamp, _odom_msg(ts, stamp, noisy, robot.vel, yaw_rate))
-            bag.write(TOPICS["truth_robot"], "nav_msgs/msg/Odometry", stamp, _odom_msg(ts, stamp, t_wb, robot.vel, yaw_rate))
+            bag.write(TOPICS["truth_robot"], "nav_msgs/msg/Odometry", stamp,
+                      _odom_msg(ts, stamp, t_wb, robot.vel, yaw_rate))
             counts["odometry"] += 1
             if i > 0 and i % per_scan == 0 and i < n_steps:
                 cz = terrain.height(herd.xy) + COW_CENTRE_HEIGHT
