@@ -39,7 +39,7 @@ from trajkit.perception import (
 from trajkit.progress import progress
 from trajkit.schema import AGENT_TYPES, write_table
 from trajkit.stages import StageSettings, build_table
-from trajkit.tracking import Tracker, TrackerSettings
+from trajkit.tracking import UNKNOWN, Tracker, TrackerSettings
 
 DEFAULT_SPEC = Path(__file__).resolve().parent.parent / "pipelines" / "arath.toml"
 DATASET = "arath"
@@ -316,6 +316,7 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
             cl = summarise(labels, cpts, h[obst] if ps.cluster_method == "grid" else None, sensor_local, ps)
             t6 = time.perf_counter()
             classes: list[str | None] = [None] * len(cl)
+            none_votes = np.zeros(len(cl), bool)
             j = ctx.dets.nearest(stamp, ps.detection_tolerance_s)
             if j >= 0 and len(cl) and len(ctx.dets.boxes[j]):
                 t_wb_det = ctx.odom.at(ctx.dets.stamps[j : j + 1])[0] if ctx.odom.covers(ctx.dets.stamps[j]) else t_wb
@@ -326,9 +327,14 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
                 match = associate(boxes, inview, ctx.dets.boxes[j], ps.assoc_min_score)
                 for c in np.flatnonzero(match >= 0):
                     classes[c] = ctx.dets.classes[j][match[c]]
+                none_votes = inview & (match < 0)
                 n_assoc += int((match >= 0).sum())
             t7 = time.perf_counter()
-            tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, shape_classes(cl, ps), ps.shape_vote_weight)
+            # weak votes: the LiDAR shape prior, and "unknown" for a cluster the camera saw but detected nothing on
+            weak = shape_classes(cl, ps)
+            weights = np.where(none_votes, ps.no_detection_vote_weight, ps.shape_vote_weight)
+            weak = [UNKNOWN if nv else w for nv, w in zip(none_votes, weak, strict=True)]
+            tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, weak, weights)
             t8 = time.perf_counter()
             for name, dt in zip(STAGE_NAMES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7),
                                 strict=True):

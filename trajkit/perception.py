@@ -45,11 +45,14 @@ class PerceptionSettings:
     cluster_max_extent_m: float = 4.0
     cluster_min_top_m: float = 0.6
     object_axes_m: tuple[float, float] = (1.15, 0.40)
+    object_centre_height_m: float = 0.95
+    object_half_height_m: float = 0.38
     centre_offset_gain: float = 0.785
     shape_class: str = "cow"
     shape_top_m: tuple[float, float] = (1.0, 1.9)
     shape_extent_m: tuple[float, float] = (0.5, 3.0)
     shape_vote_weight: float = 0.1
+    no_detection_vote_weight: float = 0.5
     assoc_min_score: float = 0.3
     detection_tolerance_s: float = 0.06
     extra: dict = field(default_factory=dict)
@@ -184,7 +187,9 @@ def summarise(labels: np.ndarray, pts: np.ndarray, h: np.ndarray | None, sensor_
     elliptical body (semi-axes a, b = `object_axes_m`) seen along direction u, the visible arc's mean lies
     gain * r(u) in front of the centre (gain = pi/4 for points uniform in lateral width), where r(u) is the
     centre-to-surface distance along u; the body's angle to u follows from the observed lateral half-width W:
-    sin^2(phi) = (W^2 - b^2) / (a^2 - b^2). The centre estimate is the mean pushed back along u by that amount.
+    sin^2(phi) = (W^2 - b^2) / (a^2 - b^2). Beams crossing the body above or below its middle height see a
+    cross-section scaled by sqrt(1 - (dz / half height)^2), which scales W and the offset. The centre estimate is
+    the middle of the silhouette pushed back along u by that offset.
     """
     ok = labels >= 0
     lab, p = labels[ok], pts[ok]
@@ -217,9 +222,19 @@ def summarise(labels: np.ndarray, pts: np.ndarray, h: np.ndarray | None, sensor_
     np.minimum.at(wlo, lab, w)
     np.maximum.at(whi, lab, w)
     half = np.clip((whi - wlo) / 2, 0, None)
+    # a beam crossing the body above or below its middle sees a smaller cross-section (scale sc); with point
+    # heights above ground known, correct the width (by the largest scale) and the offset (by the mean scale)
+    sc_mean = np.ones(k)
+    sc_max = np.ones(k)
+    if h is not None:
+        dz = (h[ok] - s.object_centre_height_m) / s.object_half_height_m
+        sc = np.sqrt(np.clip(1.0 - dz**2, 0.09, 1.0))
+        sc_mean = np.bincount(lab, sc, minlength=k) / np.maximum(cnt, 1)
+        sc_max = np.full(k, 0.3)
+        np.maximum.at(sc_max, lab, sc)
     a, b = s.object_axes_m
-    sin2 = np.clip((half**2 - b**2) / (a**2 - b**2), 0.0, 1.0)
-    r = a * b / np.sqrt(b**2 * (1 - sin2) + a**2 * sin2)
+    sin2 = np.clip(((half / sc_max) ** 2 - b**2) / (a**2 - b**2), 0.0, 1.0)
+    r = a * b / np.sqrt(b**2 * (1 - sin2) + a**2 * sin2) * sc_mean
     mid = mean + perp * ((whi + wlo) / 2)[:, None]  # lateral: middle of the silhouette, not the point mean
     centre = mid + u * (s.centre_offset_gain * r)[:, None]
     idx = np.flatnonzero(keep)

@@ -1,6 +1,7 @@
 """Multi-object tracking of cluster centres: a constant-velocity Kalman filter per track (state x, y, vx, vy in
-the world frame), Hungarian assignment (scipy) inside a Mahalanobis gate, birth/confirmation/death rules and
-class voting over each track's life.
+the world frame), Hungarian assignment (scipy) on the Mahalanobis distance inside a distance gate, as a matching
+cascade (tracks seen at the last scan first, coasting ones after, with a gate that widens while coasting), a
+robust update, birth/confirmation/death rules and class voting over each track's life.
 """
 
 from __future__ import annotations
@@ -20,15 +21,16 @@ UNKNOWN = "unknown"
 class TrackerSettings:
     """Tracker parameters (the `[tracking]` table of pipelines/arath.toml)."""
 
-    accel_std: float = 0.8
-    meas_std_m: float = 0.15
+    accel_std: float = 0.3
+    meas_std_m: float = 0.25
     gate_m: float = 2.0
     confirm_hits: int = 3
     max_misses: int = 300
     init_speed_std: float = 1.0
+    robust_k: float = 2.0
     coast_damping: float = 0.9
     coast_gate_growth_mps: float = 0.2
-    max_gate_m: float = 3.0
+    max_gate_m: float = 2.5
     extra: dict = field(default_factory=dict)
 
     def check(self) -> None:
@@ -85,12 +87,13 @@ class Tracker:
             t.p = f @ t.p @ f.T + q
 
     def step(self, stamp_ns: int, z: np.ndarray, classes: list[str | None],
-             weak: list[str | None] | None = None, weak_weight: float = 0.0) -> None:
+             weak: list[str | None] | None = None, weak_weight: float | np.ndarray = 0.0) -> None:
         """Predict all tracks to `stamp_ns`, assign the measured centres `z` (M, 2), update, birth and death.
 
         `classes` are the detections' classes per centre (vote 1 each); `weak` optional LiDAR-shape classes
-        (vote `weak_weight` each), so camera evidence dominates whenever it exists."""
+        (vote `weak_weight` each, or one weight per centre), so camera evidence dominates whenever it exists."""
         weak = weak if weak is not None else [None] * len(z)
+        ww = np.broadcast_to(np.asarray(weak_weight, np.float64), (len(z),))
         s = self.s
         if self.last_ns is not None:
             self.prev_dt = (stamp_ns - self.last_ns) / 1e9
@@ -123,13 +126,17 @@ class Tracker:
                     if not sub_gate[ri, ci]:
                         continue
                     t, mi = self.live[ti_s[ri]], mi_s[ci]
-                    sm = t.p[:2, :2] + r
+                    # robust (Huber-like) update: an innovation beyond `robust_k` sigma inflates R, so a centre
+                    # pulled off by partial occlusion or a merge moves the track less
+                    m2 = float(maha[ti_s[ri], mi])
+                    infl = max(1.0, m2 / s.robust_k**2) if s.robust_k > 0 else 1.0
+                    sm = t.p[:2, :2] + r * infl
                     k = t.p[:, :2] @ np.linalg.inv(sm)
                     t.x = t.x + k @ (z[mi] - t.x[:2])
                     t.p = (np.eye(4) - k @ np.eye(2, 4)) @ t.p
                     t.hits += 1
                     t.misses = -1  # reset below
-                    self._vote(t, classes[mi], weak[mi], weak_weight)
+                    self._vote(t, classes[mi], weak[mi], float(ww[mi]))
                     t.history.append((stamp_ns, float(t.x[0]), float(t.x[1])))
                     assigned[mi] = True
         keep: list[Track] = []
@@ -147,7 +154,7 @@ class Tracker:
         for mi in np.flatnonzero(~assigned):
             p0 = np.diag([s.meas_std_m**2, s.meas_std_m**2, s.init_speed_std**2, s.init_speed_std**2])
             t = Track(self.next_id, np.array([z[mi, 0], z[mi, 1], 0.0, 0.0]), p0)
-            self._vote(t, classes[mi], weak[mi], weak_weight)
+            self._vote(t, classes[mi], weak[mi], float(ww[mi]))
             t.history.append((stamp_ns, float(z[mi, 0]), float(z[mi, 1])))
             self.next_id += 1
             self.live.append(t)
