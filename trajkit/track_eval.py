@@ -96,8 +96,11 @@ def evaluate(bag: str | os.PathLike, tracks_dir: str | os.PathLike, spec: FuseSp
 
     True objects with fewer than `min_returns` LiDAR returns in a scan (occluded) are "don't care" there:
     a track on one is neither a hit nor a false positive (0 makes every object within the radius count)."""
-    import motmetrics as mm
-    from trackeval.metrics import HOTA
+    try:
+        import motmetrics as mm
+        from trackeval.metrics import HOTA
+    except ImportError as e:
+        raise TrajkitError(f"eval-tracks needs motmetrics and trackeval ({e}); install trajkit's dev extras") from None
 
     spec = spec or load_spec()
     radius = radius_m if radius_m is not None else spec.perception.output_radius_m
