@@ -17,18 +17,20 @@ import tempfile
 import time
 from pathlib import Path
 
+import open3d  # noqa: F401  (imported up front so its import time is not charged to the open3d variant)
+
 from trajkit.arath import STAGE_NAMES, fuse_bag, load_spec, write_outputs
 from trajkit.simulate import HerdConfig, simulate_herd
 
 LIDAR_HZ = 10.0
 
 
-def run(bag: Path, spec, max_scans: int | None = None) -> tuple[float, object]:
-    t0 = time.perf_counter()
+def run(bag: Path, spec, max_scans: int | None = None) -> tuple[float, object, float]:
+    t0, c0 = time.perf_counter(), time.process_time()
     res = fuse_bag(bag, spec, max_scans=max_scans)
     with tempfile.TemporaryDirectory() as d:
         write_outputs(res, d, spec.stages)
-    return time.perf_counter() - t0, res
+    return time.perf_counter() - t0, res, time.process_time() - c0
 
 
 def main() -> None:
@@ -42,14 +44,17 @@ def main() -> None:
         if not bag.exists():
             print(f"simulating the default scenario into {bag} (not timed) ...", flush=True)
             simulate_herd(HerdConfig(), bag)
-    print(f"machine: {os.cpu_count()} CPU cores; bag {bag} ({bag.stat().st_size / 1e6:.0f} MB)")
+    print(f"machine: {os.cpu_count()} CPU cores, load average {os.getloadavg()[0]:.1f} at start; "
+          f"bag {bag} ({bag.stat().st_size / 1e6:.0f} MB)")
     spec = load_spec()
-    el, res = run(bag, spec)
+    el, res, cpu = run(bag, spec)
     sps = res.n_scans / el
     print(f"\ndefault pipeline (grid ground, grid clustering): {res.n_scans} scans, "
           f"{res.n_points / res.n_scans:.0f} finite points/scan (of 28800 rays), {el:.2f} s")
     print(f"  end to end: {sps:.1f} scans/s = {sps / LIDAR_HZ:.1f}x real time of a {LIDAR_HZ:g} Hz LiDAR "
           f"(target 10x, floor 5x)")
+    print(f"  CPU time of this process: {cpu:.2f} s = {res.n_scans / cpu:.1f} scans per CPU-second "
+          f"(wall time is higher when other jobs share the cores)")
     per_scan = sum(res.timings.values())
     other = el - per_scan
     print("\n| stage | ms/scan | share |\n|---|---|---|")
@@ -62,8 +67,8 @@ def main() -> None:
     spec2.perception.ground_method = "plane"
     spec2.perception.cluster_method = "dbscan"
     n = a.variant_scans
-    el_d, res_d = run(bag, spec, max_scans=n)
-    el_v, res_v = run(bag, spec2, max_scans=n)
+    el_d, res_d, _ = run(bag, spec, max_scans=n)
+    el_v, res_v, _ = run(bag, spec2, max_scans=n)
     print(f"\nfirst {n} scans, end to end: default {res_d.n_scans / el_d:.1f} scans/s; open3d variant (plane RANSAC + "
           f"voxel {spec2.perception.voxel_m} m + DBSCAN) {res_v.n_scans / el_v:.1f} scans/s; "
           f"ratio default / open3d = {el_v / el_d:.2f}x")

@@ -80,11 +80,15 @@ class Tracker:
         q = np.zeros((4, 4))
         q[np.ix_([0, 2], [0, 2])] = q1
         q[np.ix_([1, 3], [1, 3])] = q1
-        for t in self.live:
-            if t.misses > 0:  # coasting: a grazing animal rarely keeps its speed, so let it decay
-                t.x[2:] *= self.s.coast_damping
-            t.x = f @ t.x
-            t.p = f @ t.p @ f.T + q
+        if not self.live:
+            return
+        x = np.array([t.x for t in self.live])
+        coasting = np.array([t.misses > 0 for t in self.live])
+        x[coasting, 2:] *= self.s.coast_damping  # coasting: a grazing animal rarely keeps its speed
+        x = x @ f.T
+        p = f @ np.array([t.p for t in self.live]) @ f.T + q
+        for i, t in enumerate(self.live):
+            t.x, t.p = x[i], p[i]
 
     def step(self, stamp_ns: int, z: np.ndarray, classes: list[str | None],
              weak: list[str | None] | None = None, weak_weight: float | np.ndarray = 0.0) -> None:
@@ -104,7 +108,7 @@ class Tracker:
         assigned = np.full(m, False)
         if self.live and m:
             pos = np.array([t.x[:2] for t in self.live])
-            sinv = np.array([np.linalg.inv(t.p[:2, :2] + r) for t in self.live])
+            sinv = np.linalg.inv(np.array([t.p[:2, :2] for t in self.live]) + r)
             diff = z[None, :, :] - pos[:, None, :]
             maha = np.einsum("tmi,tij,tmj->tm", diff, sinv, diff)
             eucl = np.linalg.norm(diff, axis=2)
