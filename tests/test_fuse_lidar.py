@@ -95,9 +95,12 @@ def test_grid_ground_extraction_copes_with_slope_and_bumps() -> None:
     is_obst, h = obstacles(pts, s)
     assert is_obst[:20000].mean() < 0.005
     assert is_obst[20000:].mean() > 0.9
-    labels, cpts = cluster(pts[is_obst], s)
-    cl = summarise(labels, cpts, h[is_obst], np.zeros(2), s)
-    assert len(cl) == 2
+    for method in ("grid", "dbscan"):
+        s.cluster_method = method
+        labels, sel = cluster(pts[is_obst], s)
+        cl = summarise(labels, pts[is_obst][sel], h[is_obst][sel], np.zeros(2), s)
+        assert len(cl) == 2, method
+        assert np.allclose(sorted(cl.centre[:, 0]), [-12.5, 7.0], atol=0.6), method
     # one plane is not enough on this ground: RANSAC keeps more of it as obstacles
     plane = PerceptionSettings(ground_method="plane")
     assert obstacles(pts, plane)[0][:20000].mean() > is_obst[:20000].mean()

@@ -310,10 +310,11 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
             t3 = time.perf_counter()
             obst, h = obstacles(local, ps)
             t4 = time.perf_counter()
-            labels, cpts = cluster(local[obst], ps)
+            op, oh = local[obst], h[obst]
+            labels, sel = cluster(op, ps)
             t5 = time.perf_counter()
             sensor_local = (t_wb[:3, :3] @ sensor_base)[:2]
-            cl = summarise(labels, cpts, h[obst] if ps.cluster_method == "grid" else None, sensor_local, ps)
+            cl = summarise(labels, op[sel], oh[sel], sensor_local, ps)
             t6 = time.perf_counter()
             classes: list[str | None] = [None] * len(cl)
             none_votes = np.zeros(len(cl), bool)

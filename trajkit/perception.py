@@ -141,17 +141,20 @@ def obstacles(local: np.ndarray, s: PerceptionSettings) -> tuple[np.ndarray, np.
 
 
 def cluster(pts: np.ndarray, s: PerceptionSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Cluster labels (-1 = noise) for obstacle points (local frame), and the points they refer to."""
+    """Cluster labels (-1 = noise) and the indices into `pts` (obstacle points, local frame) they refer to:
+    every point for `grid`; one point per `voxel_m` voxel for `dbscan` (open3d DBSCAN precomputes all
+    neighbourhoods, so it runs on the voxel grid's representatives)."""
     if len(pts) == 0:
-        return np.zeros(0, np.int64), pts
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     if s.cluster_method == "dbscan":
         import open3d as o3d
 
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts, np.float64)))
-        pc = pc.voxel_down_sample(s.voxel_m)
-        vox = np.asarray(pc.points)
+        vox = np.floor(pts / s.voxel_m).astype(np.int64)
+        _, sel = np.unique(vox, axis=0, return_index=True)
+        sel = np.sort(sel)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts[sel], np.float64)))
         labels = np.asarray(pc.cluster_dbscan(eps=s.dbscan_eps_m, min_points=3, print_progress=False), np.int64)
-        return labels, vox
+        return labels, sel
     cell = s.cluster_cell_m
     n = int(np.ceil(s.crop_radius_m / cell)) + 1
     ix = np.clip((pts[:, 0] // cell).astype(np.int64) + n, 0, 2 * n - 1)
@@ -159,7 +162,7 @@ def cluster(pts: np.ndarray, s: PerceptionSettings) -> tuple[np.ndarray, np.ndar
     img = np.zeros((2 * n, 2 * n), np.uint8)
     img[ix, iy] = 1
     _, lab = cv2.connectedComponents(img, connectivity=8, ltype=cv2.CV_32S)
-    return lab[ix, iy].astype(np.int64) - 1, pts
+    return lab[ix, iy].astype(np.int64) - 1, np.arange(len(pts))
 
 
 @dataclass
