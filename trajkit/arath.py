@@ -335,7 +335,8 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
             weak = shape_classes(cl, ps)
             weights = np.where(none_votes, ps.no_detection_vote_weight, ps.shape_vote_weight)
             weak = [UNKNOWN if nv else w for nv, w in zip(none_votes, weak, strict=True)]
-            tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, weak, weights)
+            tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, weak, weights,
+                         sensor_xy=t_wb[:2, 3] + sensor_local)
             t8 = time.perf_counter()
             for name, dt in zip(STAGE_NAMES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7),
                                 strict=True):

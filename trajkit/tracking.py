@@ -31,6 +31,8 @@ class TrackerSettings:
     coast_damping: float = 0.9
     coast_gate_growth_mps: float = 0.2
     max_gate_m: float = 2.5
+    view_radius_m: float = 19.0
+    max_unseen_s: float = 120.0
     extra: dict = field(default_factory=dict)
 
     def check(self) -> None:
@@ -48,6 +50,7 @@ class Track:
     p: np.ndarray
     hits: int = 1
     misses: int = 0
+    last_ns: int = 0
     confirmed: bool = False
     votes: Counter = field(default_factory=Counter)
     history: list[tuple[int, float, float]] = field(default_factory=list)
@@ -83,7 +86,7 @@ class Tracker:
         if not self.live:
             return
         x = np.array([t.x for t in self.live])
-        coasting = np.array([t.misses > 0 for t in self.live])
+        coasting = np.array([t.last_ns < (self.last_ns or 0) for t in self.live])
         x[coasting, 2:] *= self.s.coast_damping  # coasting: a grazing animal rarely keeps its speed
         x = x @ f.T
         p = f @ np.array([t.p for t in self.live]) @ f.T + q
@@ -91,14 +94,18 @@ class Tracker:
             t.x, t.p = x[i], p[i]
 
     def step(self, stamp_ns: int, z: np.ndarray, classes: list[str | None],
-             weak: list[str | None] | None = None, weak_weight: float | np.ndarray = 0.0) -> None:
+             weak: list[str | None] | None = None, weak_weight: float | np.ndarray = 0.0,
+             sensor_xy: np.ndarray | None = None) -> None:
         """Predict all tracks to `stamp_ns`, assign the measured centres `z` (M, 2), update, birth and death.
 
         `classes` are the detections' classes per centre (vote 1 each); `weak` optional LiDAR-shape classes
-        (vote `weak_weight` each, or one weight per centre), so camera evidence dominates whenever it exists."""
+        (vote `weak_weight` each, or one weight per centre), so camera evidence dominates whenever it exists.
+        With `sensor_xy` and `view_radius_m` set, a track predicted outside the sensor's view is not missed, only
+        unseen: it survives up to `max_unseen_s`, so an animal that walks out of range and back keeps its id."""
         weak = weak if weak is not None else [None] * len(z)
         ww = np.broadcast_to(np.asarray(weak_weight, np.float64), (len(z),))
         s = self.s
+        prev_ns = self.last_ns
         if self.last_ns is not None:
             self.prev_dt = (stamp_ns - self.last_ns) / 1e9
             self._predict(self.prev_dt)
@@ -113,12 +120,13 @@ class Tracker:
             maha = np.einsum("tmi,tij,tmj->tm", diff, sinv, diff)
             eucl = np.linalg.norm(diff, axis=2)
             dt_scan = 0.1 if self.prev_dt is None else self.prev_dt
-            misses = np.array([t.misses for t in self.live])
-            g = np.minimum(s.gate_m + s.coast_gate_growth_mps * misses * dt_scan, s.max_gate_m)
+            unseen = np.array([(stamp_ns - t.last_ns) / 1e9 - dt_scan for t in self.live])
+            g = np.minimum(s.gate_m + s.coast_gate_growth_mps * np.maximum(unseen, 0.0), s.max_gate_m)
             gate = eucl <= g[:, None]
+            recent = np.array([t.last_ns == prev_ns for t in self.live])
             # matching cascade: tracks updated at the last scan choose first, coasting ones take what is left,
             # so a coasting track's wide gate cannot steal a neighbour's measurement
-            for stage in (misses == 0, misses > 0):
+            for stage in (recent, ~recent):
                 ti_s = np.flatnonzero(stage)
                 mi_s = np.flatnonzero(~assigned)
                 if len(ti_s) == 0 or len(mi_s) == 0:
@@ -140,15 +148,21 @@ class Tracker:
                     t.p = (np.eye(4) - k @ np.eye(2, 4)) @ t.p
                     t.hits += 1
                     t.misses = -1  # reset below
+                    t.last_ns = stamp_ns
                     self._vote(t, classes[mi], weak[mi], float(ww[mi]))
                     t.history.append((stamp_ns, float(t.x[0]), float(t.x[1])))
                     assigned[mi] = True
         keep: list[Track] = []
         for t in self.live:
-            t.misses += 1
+            in_view = (sensor_xy is None or s.view_radius_m <= 0
+                       or float(np.hypot(*(t.x[:2] - sensor_xy))) <= s.view_radius_m)
+            if t.misses < 0 or in_view:
+                t.misses += 1
             if t.hits >= s.confirm_hits:
                 t.confirmed = True
-            dead = t.misses > s.max_misses or (not t.confirmed and t.misses > 1)
+            unseen_s = (stamp_ns - t.last_ns) / 1e9
+            dead = (t.misses > s.max_misses or unseen_s > s.max_unseen_s
+                    or (not t.confirmed and (t.misses > 1 or unseen_s > 0.5)))
             if dead:
                 if t.confirmed:
                     self.done.append(t)
@@ -157,7 +171,7 @@ class Tracker:
         self.live = keep
         for mi in np.flatnonzero(~assigned):
             p0 = np.diag([s.meas_std_m**2, s.meas_std_m**2, s.init_speed_std**2, s.init_speed_std**2])
-            t = Track(self.next_id, np.array([z[mi, 0], z[mi, 1], 0.0, 0.0]), p0)
+            t = Track(self.next_id, np.array([z[mi, 0], z[mi, 1], 0.0, 0.0]), p0, last_ns=stamp_ns)
             self._vote(t, classes[mi], weak[mi], float(ww[mi]))
             t.history.append((stamp_ns, float(z[mi, 0]), float(z[mi, 1])))
             self.next_id += 1
