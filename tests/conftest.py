@@ -25,3 +25,14 @@ def sdd_root(shared_data: Path) -> Path:
     if not (p / "H_SDD.txt").is_file():
         pytest.skip(f"no SDD data at {p}")
     return p
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """One intra-op thread: these small models are overhead-bound, and CI has 2 shared cores."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
