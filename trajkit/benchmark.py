@@ -27,7 +27,7 @@ from trajkit.models.base import MODEL_FILE, TrajectoryModel
 from trajkit.training import train_config_for
 from trajkit.windows import HORIZONS, load_windows, spec_for_horizon, split_windows
 
-QUICK_TEST_WINDOWS = 512
+QUICK_TEST_WINDOWS = 128
 """Test windows evaluated per horizon under --quick (a seeded draw); all of them otherwise."""
 
 
