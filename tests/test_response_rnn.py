@@ -14,15 +14,6 @@ from trajkit.models import grouped, response_rnn
 from trajkit.models.response_rnn import RRNNPos, RRNNVel, batch_graph, gaussian_params, node_index
 from trajkit.scenes import crowd_batch
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread for this module (small tensors, shared 2-core machines); restored afterwards."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 TYPES = ["pedestrian", "biker", "car"]
 
 

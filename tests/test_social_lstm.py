@@ -12,15 +12,6 @@ from trajkit.models.response_rnn import gaussian_params
 from trajkit.models.social_lstm import SocialLSTM
 from trajkit.scenes import crowd_batch
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread for this module (small tensors, shared 2-core machines); restored afterwards."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 SMALL = {"hidden": 16, "embed": 8, "social_embed": 8, "grid": 4, "neighbourhood": 4.0}
 
 

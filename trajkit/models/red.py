@@ -12,14 +12,13 @@ from __future__ import annotations
 import warnings
 from typing import Any, ClassVar
 
-import numpy as np
 import torch
 from torch import nn
 
 from trajkit import zoo
 from trajkit.batch import Batch, Prediction, gaussian_samples
 from trajkit.models.base import TorchTrajectoryModel
-from trajkit.models.motion import bivariate_nll, cumulative_gaussian, fill_observed
+from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale, fill_observed
 
 MIN_SIGMA = 1e-3
 
@@ -65,17 +64,7 @@ class RED(TorchTrajectoryModel):
 
     def prepare(self, train: Any) -> None:
         """Fit the per-axis std of observed per-step displacements of targets on (up to 4000) training windows."""
-        sub = train.limit(4000, seed=0)
-        disps = []
-        for batch in sub.batches(512):
-            obs = batch.obs_len
-            m = batch.mask[:, :, :obs]
-            both = m[..., 1:] & m[..., :-1] & batch.target[..., None]
-            d = batch.pos[:, :, 1:obs] - batch.pos[:, :, : obs - 1]
-            disps.append(d[both].numpy())
-        d = np.concatenate(disps) if disps else np.zeros((0, 2))
-        std = np.sqrt((d**2).mean(axis=0)) if len(d) else np.ones(2)
-        self.extra["motion_std"] = [float(max(s, 1e-3)) for s in std]
+        self.extra["motion_std"] = displacement_scale(train, max_windows=4000, seed=0)
 
     def _scale(self) -> torch.Tensor:
         """Per-axis displacement std [2] (metres per step) as a tensor, cached per value and device."""
