@@ -141,3 +141,12 @@ def test_device_cuda_without_cuda_is_an_error(data, tmp_path):
     r = _run("train", "--model", "red", "--data", str(data), "--out", str(tmp_path / "o"), "--device", "cuda",
              "--epochs", "1")
     assert r.exit_code == 2 and "no CUDA device is available" in r.output
+
+
+def test_every_documented_command_is_registered():
+    """The README's commands all exist (guards against a section of cli.py going missing in a merge)."""
+    from trajkit.cli import main
+
+    assert {"run", "demo", "simulate", "fuse-lidar", "eval-tracks", "train", "evaluate", "bench",
+            "models"} <= set(main.commands)
+    assert "herd" in main.commands["simulate"].commands

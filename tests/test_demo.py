@@ -1,0 +1,23 @@
+"""`trajkit demo` end to end at a small size: herd bag -> fuse-lidar -> table -> bench -> Table 1 (the mission)."""
+
+from click.testing import CliRunner
+
+from trajkit import zoo
+from trajkit.cli import main
+from trajkit.schema import read_table
+
+
+def test_demo_runs_the_whole_mission(tmp_path):
+    out = tmp_path / "demo"
+    r = CliRunner().invoke(main, ["demo", "--out", str(out), "--cows", "8", "--duration", "12", "--horizons", "8"])
+    assert r.exit_code == 0, r.output
+    assert "Traceback" not in r.output
+    for name in zoo.names():
+        assert f"| {zoo.get(name).display_name} |" in r.output
+    assert r.output.strip().splitlines()[-1].startswith("outputs: bag ")
+    assert (out / "bench" / "table1.md").is_file() and (out / "tracks_eval.md").is_file()
+    t = read_table(out / "table" / "herd.parquet")
+    assert set(t.df["dataset"]) == {"arath"}
+    assert set(t.df["agent_type"].astype(str)) == {"cow", "robot"}
+    assert t.df.loc[t.df["agent_type"] == "robot", "controlled"].all()
+    assert not t.df.loc[t.df["agent_type"] == "cow", "controlled"].any()
