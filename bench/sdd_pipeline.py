@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from trajkit.geometry import read_landmark_table
+from trajkit.geometry import from_landmark_distances, read_landmark_table
 from trajkit.pipeline import discover_sdd_videos, run_pipeline
 from trajkit.readers import SDD_COLUMNS, sdd_video_path
 from trajkit.settings import data_root
@@ -52,7 +52,7 @@ def main() -> int:
     lm = read_landmark_table(root / "H_SDD.txt")
     videos = [v for v in videos if v in lm]
     paths = {v: paths[v] for v in videos}
-    scales = {v: sum(p.metres / (p.pixel_x**2 + p.pixel_y**2) ** 0.5 for p in lm[v]) / len(lm[v]) for v in videos}
+    scales = {v: from_landmark_distances(v, lm[v], "H_SDD.txt").record()["scale_m_per_px"] for v in videos}
 
     rows = baseline(paths, scales)  # warm the page cache and imports
     with tempfile.TemporaryDirectory() as tmp:

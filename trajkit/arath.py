@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ from trajkit import poses
 from trajkit.bags import BagReader, cloud_to_xyz, stamp_ns
 from trajkit.bags import field as msg_field
 from trajkit.errors import TrajkitError
-from trajkit.io import atomic_path, ensure_writable_dir
+from trajkit.io import atomic_path, ensure_writable_dir, read_toml
 from trajkit.perception import (
     PerceptionSettings,
     associate,
@@ -85,14 +84,9 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
 def load_spec(path: str | os.PathLike | None = None) -> FuseSpec:
     """Read an ARATH pipeline spec (TOML); missing tables keep their defaults; unknown keys are errors."""
     p = Path(path) if path is not None else DEFAULT_SPEC
-    if not p.is_file():
-        if path is None:
-            return FuseSpec()
-        raise TrajkitError(f"{p}: no such pipeline spec")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise TrajkitError(f"{p}: not valid TOML: {e}") from None
+    if path is None and not p.is_file():
+        return FuseSpec()
+    raw = read_toml(p, "pipeline spec")
     spec = FuseSpec(
         topics=_build(Topics, raw.get("topics", {}), f"{p} [topics]"),
         perception=_build(PerceptionSettings, raw.get("perception", {}), f"{p} [perception]"),

@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
-import tempfile
+import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from trajkit.errors import TrajkitError
+from trajkit.io import atomic_dir
 
 FORMATS = ("ros1", "ros2")
 STORAGES = ("mcap", "sqlite3")
@@ -182,7 +182,7 @@ class BagWriter:
         self.storage = storage
         self.ts = typestore_for(fmt)
         self._conns: dict[str, Any] = {}
-        self._tmpdir: Path | None = None
+        self._stack = contextlib.ExitStack()
         self._writer: Any = None
 
     def __enter__(self) -> BagWriter:
@@ -190,8 +190,8 @@ class BagWriter:
         parent.mkdir(parents=True, exist_ok=True)
         if self.fmt == "ros1" and self.path.suffix != ".bag":
             raise TrajkitError(f"{self.path}: a ROS1 bag's name must end in .bag")
-        self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=parent))
-        tmp = self._tmpdir / self.path.name
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_dir(self.path))
         if self.fmt == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
 
@@ -220,18 +220,12 @@ class BagWriter:
         self._writer.write(conn, int(stamp), data)
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        assert self._tmpdir is not None
         try:
             self._writer.close()
-            if exc_type is None:
-                tmp = self._tmpdir / self.path.name
-                if self.path.is_dir():
-                    shutil.rmtree(self.path)
-                elif self.path.exists():
-                    self.path.unlink()
-                os.replace(tmp, self.path)
-        finally:
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
+        except BaseException:
+            self._stack.__exit__(*sys.exc_info())
+            raise
+        self._stack.__exit__(exc_type, exc, tb)
 
 
 # --- reading ---------------------------------------------------------------------------------------------------

@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,7 +19,7 @@ import pandas as pd
 from trajkit import zoo
 from trajkit.errors import TrajkitError
 from trajkit.evaluation import METRICS, evaluate_model, summarise
-from trajkit.io import ensure_writable_dir, write_text_atomic
+from trajkit.io import atomic_dir, ensure_writable_dir, write_text_atomic
 from trajkit.models.base import MODEL_FILE, TrajectoryModel
 from trajkit.training import train_config_for
 from trajkit.windows import HORIZONS, load_windows, spec_for_horizon, split_windows
@@ -99,10 +96,8 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
             model.to(cfg.device)
         info.update(cached=True, fit_s=0.0, load_s=round(time.perf_counter() - t0, 3))
         return model, info
-    ensure_writable_dir(cache)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=cache))
-    os.chmod(tmp, 0o755)
-    try:
+    with atomic_dir(target) as tmp:
+        ensure_writable_dir(tmp)
         model = cls(sections["model"])
         tcfg.out_dir = str(tmp)  # checkpoint and train_log.jsonl travel with the cached model
         t0 = time.perf_counter()
@@ -112,12 +107,6 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
         if wps:
             info["train_windows_per_s"] = round(sum(wps) / len(wps), 1)
         model.save(tmp)
-        if target.exists():
-            shutil.rmtree(target)
-        tmp.rename(target)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return model, info
 
 

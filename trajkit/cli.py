@@ -58,12 +58,11 @@ def run_cmd(spec: str, root: str, out: str, videos: str | None, skip_missing: bo
     """Run a dataset pipeline SPEC (e.g. pipelines/sdd.toml) and write one canonical Parquet table."""
     import time
 
-    from trajkit.pipeline import run_pipeline
-    from trajkit.schema import read_table
+    from trajkit.pipeline import run_pipeline_table
 
     t0 = time.perf_counter()
-    path = run_pipeline(spec, root, out, videos=_csv_list(videos), skip_missing=skip_missing, on_bad_line=on_bad_line)
-    table = read_table(path)
+    path, table = run_pipeline_table(spec, root, out, videos=_csv_list(videos), skip_missing=skip_missing,
+                                     on_bad_line=on_bad_line)
     m = table.meta
     click.echo(
         f"wrote {path}: {m['rows']} rows, {table.df['scene'].nunique()} scene(s), "

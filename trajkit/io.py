@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from trajkit.errors import TrajkitError
 
@@ -41,6 +44,36 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
         raise
+
+
+@contextlib.contextmanager
+def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield a not-yet-existing path beside `target` to build a folder (or file) at; on success it replaces
+    `target` (whatever was there), on failure it is removed. Nothing partial is ever left at `target`."""
+    target = Path(target)
+    ensure_writable_dir(target.parent)
+    holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    tmp = holder / target.name
+    try:
+        yield tmp
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
+
+
+def read_toml(path: str | os.PathLike, what: str = "TOML file") -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed one is a TrajkitError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrajkitError(f"{path}: no such {what}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise TrajkitError(f"{path}: not valid TOML ({e})") from None
 
 
 def write_text_atomic(target: str | os.PathLike, text: str) -> Path:

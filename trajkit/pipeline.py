@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import copy
 import os
-import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,10 +14,10 @@ from typing import Any
 from trajkit import geometry
 from trajkit.errors import TrajkitError
 from trajkit.geometry import PixelToWorld
-from trajkit.io import ensure_writable_dir
+from trajkit.io import ensure_writable_dir, read_toml
 from trajkit.progress import progress
 from trajkit.readers import OnBadLine, read_sdd_annotations, sdd_video_path, sdd_world_tracks
-from trajkit.schema import write_table
+from trajkit.schema import TrackTable, write_table
 from trajkit.stages import StageSettings, build_table, concat_tracks
 
 TRANSFORM_METHODS = ("landmarks", "correspondences", "matrix")
@@ -27,12 +26,7 @@ TRANSFORM_METHODS = ("landmarks", "correspondences", "matrix")
 def load_spec(path: str | Path) -> dict[str, Any]:
     """Read a pipeline spec (TOML) and check its sections; errors name the file and the key."""
     path = Path(path)
-    if not path.is_file():
-        raise TrajkitError(f"{path}: pipeline spec not found")
-    try:
-        spec = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise TrajkitError(f"{path}: not valid TOML ({e})") from None
+    spec = read_toml(path, "pipeline spec")
     for section in ("pipeline", "stages"):
         if section not in spec:
             raise TrajkitError(f"{path}: missing [{section}] section")
@@ -121,15 +115,21 @@ def discover_sdd_videos(root: str | Path) -> list[str]:
     return sorted(found)
 
 
-def run_pipeline(
+def run_pipeline(*args: Any, **kwargs: Any) -> Path:
+    """`run_pipeline_table`, returning only the path of the table written."""
+    return run_pipeline_table(*args, **kwargs)[0]
+
+
+def run_pipeline_table(
     spec_path: str | Path,
     root: str | Path,
     out_dir: str | Path,
     videos: list[str] | None = None,
     skip_missing: bool = False,
     on_bad_line: OnBadLine | None = None,
-) -> Path:
-    """Run the spec's pipeline on the raw data under `root`; write `<out_dir>/<name>.parquet` atomically."""
+) -> tuple[Path, TrackTable]:
+    """Run the spec's pipeline on the raw data under `root`; write `<out_dir>/<name>.parquet` atomically and
+    return its path and the table (so callers need not read it back)."""
     spec = load_spec(spec_path)
     reader = spec["pipeline"]["reader"]
     if reader != "sdd":
@@ -193,4 +193,4 @@ def run_pipeline(
         },
     }
     table = build_table(concat_tracks(frames), StageSettings(**spec["stages"]), meta)
-    return write_table(table, out_dir / f"{spec['pipeline']['name']}.parquet")
+    return write_table(table, out_dir / f"{spec['pipeline']['name']}.parquet"), table

@@ -149,10 +149,10 @@ def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
         raise TrajkitError(f"{source}: column 'controlled' must be bool, got {df['controlled'].dtype}")
     col = df["agent_type"]
     if isinstance(col.dtype, pd.CategoricalDtype):
-        used = col.cat.categories[np.unique(np.asarray(col.cat.codes))[np.unique(col.cat.codes) >= 0]]
-        if (np.asarray(col.cat.codes) < 0).any():
+        codes = np.unique(np.asarray(col.cat.codes))
+        if len(codes) and codes[0] < 0:
             raise TrajkitError(f"{source}: column 'agent_type' holds missing values")
-        types = {str(x) for x in used}
+        types = {str(x) for x in col.cat.categories[codes]}
     else:
         types = {str(x) for x in pd.unique(col)}
     unknown = sorted(types - set(AGENT_TYPES))

@@ -85,8 +85,9 @@ def build_table(
     meta = dict(meta or {})
     scene_in, scene_names_in = _codes(tracks["scene"], sort=False)  # appearance order: input stays sorted
     dataset, dataset_names = _codes(tracks["dataset"])
-    name_rank = np.argsort(np.argsort(scene_names_in.astype(str), kind="stable"))
-    scene_names = scene_names_in[np.argsort(name_rank)]
+    by_name = np.argsort(scene_names_in.astype(str), kind="stable")  # name order -> appearance code
+    name_rank = np.argsort(by_name)  # appearance code -> name order
+    scene_names = scene_names_in[by_name]
     scene = scene_in
     ds_of_scene = np.full(len(scene_names_in), -1)
     ds_of_scene[scene] = dataset
@@ -155,8 +156,7 @@ def build_table(
 
     df = pd.DataFrame(
         {
-            "dataset": pd.Categorical.from_codes(ds_of_scene[np.argsort(name_rank)][g_scene],
-                                                 categories=list(dataset_names)),
+            "dataset": pd.Categorical.from_codes(ds_of_scene[by_name][g_scene], categories=list(dataset_names)),
             "scene": pd.Categorical.from_codes(g_scene, categories=list(scene_names)),
             "frame": frame,
             "t": frame / settings.hz,

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from trajkit.errors import TrajkitError
+from trajkit.io import read_toml
 from trajkit.models.base import TrajectoryModel
 
 M = TypeVar("M", bound=type[TrajectoryModel])
@@ -69,14 +69,9 @@ def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str
     --quick overrides of [train]), read from `path` or zoo/<name>.toml; empty sections when there is no file."""
     get(name)
     p = Path(path) if path is not None else config_path(name)
-    if path is not None and not p.is_file():
-        raise TrajkitError(f"{p}: no such config file")
-    if not p.is_file():
+    if path is None and not p.is_file():
         return {s: {} for s in CONFIG_SECTIONS}
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise TrajkitError(f"{p}: not valid TOML ({e})") from None
+    raw = read_toml(p, "config file")
     unknown = sorted(set(raw) - set(CONFIG_SECTIONS))
     if unknown:
         raise TrajkitError(f"{p}: unknown section(s) {unknown}; known: {', '.join(CONFIG_SECTIONS)}")
