@@ -133,7 +133,8 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
                 if teacher or t >= obs - 1:
                     out.setdefault((b, i), []).append(raw)
                 if not teacher and t >= obs - 1:
-                    x[i, t + 1] = (x[i, t] + raw[:2] * vscale) if net.velocity else raw[:2]
+                    incremental = net.velocity or net.residual
+                    x[i, t + 1] = (x[i, t] + raw[:2] * vscale) if incremental else raw[:2]
     return {key: torch.stack(v) for key, v in out.items()}
 
 
@@ -160,7 +161,8 @@ def _model(cls, **config):
 
 
 @pytest.mark.parametrize("cls", [RRNNPos, RRNNVel])
-@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded", "index"])
+@pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded", "index",
+                                    {"residual": False}])
 def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
     if config == "padded":  # force the padded layout (one bmm per step) rather than the sorted one
         monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
@@ -186,6 +188,11 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
                 sy = torch.sqrt(torch.cumsum((p[:, 3] * unit[1]) ** 2, 0))
                 cxy = torch.cumsum(p[:, 4] * p[:, 2] * p[:, 3] * unit[0] * unit[1], 0)
                 expect = torch.stack([mu[:, 0], mu[:, 1], sx, sy, cxy / (sx * sy)], dim=1)
+            elif model.net.residual:  # mean = the previous (fed-back) position + output x the motion scale
+                unit = torch.tensor(model.extra["motion_std"])
+                before = torch.cat([batch.pos[b, i, batch.obs_len - 1][None], (p[:-1, :2] * unit).cumsum(0)
+                                    + batch.pos[b, i, batch.obs_len - 1]])
+                expect = torch.cat([before + p[:, :2] * unit, p[:, 2:4] * unit, p[:, 4:]], dim=1)
             else:
                 expect = torch.cat([p[:, :2] * std + mean, p[:, 2:4] * std, p[:, 4:]], dim=1)
             torch.testing.assert_close(pred[b, i], expect, atol=1e-5, rtol=1e-5)

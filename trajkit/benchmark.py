@@ -2,13 +2,16 @@
 fold, and lay the results out as the paper's Table 1 (one row per model; ADE/FDE per dataset and horizon).
 
 Trained models are cached under `<cache>/<name>-p<pred>-<key>/`, where the key hashes the model's name, its config,
-the training settings, the window spec and the SHA-256 of the data files, so a change of any of them retrains.
+the training settings, the window spec, the SHA-256 of the data files and of the source of the model's module and of
+trajkit.training, so a change of any of them (code included) retrains.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -71,11 +74,21 @@ def parse_horizons(spec: str) -> list[int]:
     return hs
 
 
+def code_hash(cls: type) -> str:
+    """SHA-256 of the source files that define how a model class trains: its module, its bases' modules and
+    trajkit.training (so a cached model trained by older code is not reused)."""
+    h = hashlib.sha256()
+    mods = {c.__module__ for c in cls.__mro__ if c.__module__.startswith("trajkit")} | {"trajkit.training"}
+    for mod in sorted(mods):
+        h.update(Path(inspect.getsourcefile(sys.modules[mod]) or "").read_bytes())
+    return h.hexdigest()
+
+
 def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], spec: dict[str, Any],
-              data_hash: str) -> str:
+              data_hash: str, code: str = "") -> str:
     """Hash of everything that determines a trained model."""
-    blob = json.dumps({"name": name, "model": model_cfg, "train": train_cfg, "spec": spec, "data": data_hash},
-                      sort_keys=True)
+    blob = json.dumps({"name": name, "model": model_cfg, "train": train_cfg, "spec": spec, "data": data_hash,
+                       "code": code}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -85,10 +98,10 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
                             max_train_windows=cfg.max_train_windows)
     spec = asdict(splits.train.spec)
-    key = cache_key(name, sections["model"], tcfg.identity(), spec, splits.train.data_hash)
+    cls = zoo.get(name)
+    key = cache_key(name, sections["model"], tcfg.identity(), spec, splits.train.data_hash, code_hash(cls))
     target = cache / f"{name}-p{spec['pred_len']}-{key}"
     info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "cache_dir": str(target)}
-    cls = zoo.get(name)
     if (target / MODEL_FILE).is_file():
         t0 = time.perf_counter()
         model = cls.load(target)

@@ -161,10 +161,11 @@ class ResponseRNNNet(torch.nn.Module):
     """The ResponseRNN network over standardised coordinates (see the module docstring for the graph)."""
 
     def __init__(self, n_types: int, embed: int = 64, edge_hidden: int = 128, node_hidden: int = 64,
-                 att_dim: int = 64, velocity: bool = False, impl: str = "grouped"):
+                 att_dim: int = 64, velocity: bool = False, impl: str = "grouped", residual: bool = False):
         super().__init__()
         self.n_types = n_types
         self.velocity = velocity
+        self.residual = residual and not velocity  # RRNN-Pos: mean = current position + output
         self.impl = impl
         self.edge_hidden, self.node_hidden, self.att_dim = edge_hidden, node_hidden, att_dim
         n_edge_groups = n_types * (n_types + 1) + n_types
@@ -318,7 +319,10 @@ class ResponseRNNNet(torch.nn.Module):
             r_prev = pos[last][plan.robot_slot]
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
-                new = torch.addcmul(x_prev, mu, vscale) if self.velocity else mu
+                if self.velocity:
+                    new = torch.addcmul(x_prev, mu, vscale)
+                else:
+                    new = torch.addcmul(x_prev, mu, vscale) if self.residual else mu
                 z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
                 e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
                 step(torch.relu(_tiny(e_in, ew_roll, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
@@ -501,6 +505,10 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     final = draw(p[-1], generator) if sample else p[-1, :, :2]
     if net.velocity:
         final = (fed[-1] if len(fed) else last_obs) + final * vscale
+    elif net.residual:  # positions relative to the previous (fed-back) position
+        before = torch.cat([last_obs[None], fed], dim=0)  # [P, Nn, 2] the position each step starts from
+        p = torch.cat([torch.addcmul(before, p[..., :2], vscale), p[..., 2:4] * vscale, p[..., 4:]], dim=-1)
+        final = before[-1] + final * vscale
     path = torch.cat([fed, final[None]], dim=0)  # [P, Nn, 2] standardised
     p = p.transpose(0, 1)  # [Nn, P, 5]
     if net.velocity:  # one-step displacement Gaussians -> Gaussians of the position (covariances add)
@@ -552,7 +560,10 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
         speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * hz
         weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
     else:
-        nll = bivariate_nll(p, x[1:])
+        if net.residual:  # mean = x_t + output * vscale, sigma = output sigma * vscale (positions, in vscale units)
+            nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale)
+        else:
+            nll = bivariate_nll(p, x[1:])
         weight = valid.to(p.dtype)
     return (nll * weight).sum() / valid.sum().clamp(min=1)
 
@@ -633,6 +644,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "fallback_type": "",  # type used for unseen types; "" = the most frequent training type
         "zero_robot": False,  # ablation: the robot's planned-position input is zeroed (edges to it get 0 offsets)
         "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
+        "residual": True,  # RRNN-Pos: the mean is the current position + the output (False: absolute positions)
         "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
         "slow_weight": 0.2,  # ... weigh this much
     }
@@ -652,7 +664,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         self._lookup = type_lookup(types, fb)
         c = self.config
         return ResponseRNNNet(len(types), int(c["embed"]), int(c["edge_hidden"]), int(c["node_hidden"]),
-                              int(c["att_dim"]), velocity=self.velocity, impl=str(c["impl"]))
+                              int(c["att_dim"]), velocity=self.velocity, impl=str(c["impl"]),
+                              residual=bool(c["residual"]))
 
     def prepare(self, train: Any) -> None:
         """Take the node types (and the fallback for unseen ones) from the training windows; rebuild the network."""
