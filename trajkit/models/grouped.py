@@ -10,7 +10,9 @@ benchmark and as the fallback where `torch._grouped_mm` is missing or does not a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -48,6 +50,22 @@ def grouped_matmul(x: torch.Tensor, w: torch.Tensor, groups: Groups, impl: str =
     if impl == "grouped" and HAS_GROUPED_MM and x.dtype == torch.float32 and x.device.type == "cpu":
         return torch._grouped_mm(x, w, offs=groups.offs)
     return torch.cat([x[a:b] @ w[g] for g, a, b in groups.bounds])
+
+
+def inference_cached(module: torch.nn.Module, key: Any, build: Callable[[], Any]) -> Any:
+    """build(), cached on `module` under `key` while autograd is off; recomputed when any parameter changed (its
+    version counter or storage moved). For weights rearranged once per forward pass (stacked, selected, folded)."""
+    if torch.is_grad_enabled():
+        return build()
+    try:
+        full = (key, tuple(p._version for p in module.parameters()), tuple(p.data_ptr() for p in module.parameters()))
+    except RuntimeError:  # parameters created under inference_mode have no version counter
+        return build()
+    cache = module.__dict__.setdefault("_inference_cache", {})
+    if full not in cache:
+        cache.clear()  # one entry: the latest graph's
+        cache[full] = build()
+    return cache[full]
 
 
 def uniform_(t: torch.Tensor, fan_in: int) -> torch.Tensor:

@@ -31,7 +31,14 @@ from trajkit import zoo
 from trajkit.batch import Batch, Prediction
 from trajkit.errors import TrajkitError
 from trajkit.models.base import TorchTrajectoryModel
-from trajkit.models.grouped import GroupedLinear, GroupedLSTMCell, Layout, lstm_pointwise, uniform_
+from trajkit.models.grouped import (
+    GroupedLinear,
+    GroupedLSTMCell,
+    Layout,
+    inference_cached,
+    lstm_pointwise,
+    uniform_,
+)
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
 from trajkit.schema import AGENT_TYPES
 
@@ -185,25 +192,13 @@ class ResponseRNNNet(torch.nn.Module):
 
         Without autograd they are cached per set of present groups, and recomputed when any parameter changed
         (its version counter moved), so repeated predictions do not copy weights again."""
-        key = None
-        if not torch.is_grad_enabled():
-            try:
-                key = (bank.key(), node.key(), tuple(p._version for p in self.parameters()),
-                       tuple(p.data_ptr() for p in self.parameters()))
-            except RuntimeError:  # parameters created under inference_mode have no version counter
-                key = None
-            hit = getattr(self, "_weight_cache", {}).get(key) if key is not None else None
-            if hit is not None:
-                return hit
         ec, nc = self.edge_cell, self.node_cell
-        out = (bank.select(_augment(torch.cat([ec.w_ih, ec.w_hh], dim=1), ec.bias)),
-               node.select(_augment(torch.cat([nc.w_ih, nc.w_hh], dim=1), nc.bias)),
-               node.select(_augment(self.node_embed_h.weight, self.node_embed_h.bias)),
-               node.select(self.head.weight),
-               (self.att_temporal @ self.att_spatial.T) * (1.0 / math.sqrt(self.att_dim)))
-        if key is not None:
-            self._weight_cache = {key: out}  # one entry: the latest graph's
-        return out
+        return inference_cached(self, (bank.key(), node.key()), lambda: (
+            bank.select(_augment(torch.cat([ec.w_ih, ec.w_hh], dim=1), ec.bias)),
+            node.select(_augment(torch.cat([nc.w_ih, nc.w_hh], dim=1), nc.bias)),
+            node.select(_augment(self.node_embed_h.weight, self.node_embed_h.bias)),
+            node.select(self.head.weight),
+            (self.att_temporal @ self.att_spatial.T) * (1.0 / math.sqrt(self.att_dim))))
 
     def run(self, plan: GraphPlan, pos: torch.Tensor, act: torch.Tensor, in_keep: torch.Tensor,
             in_scale: torch.Tensor, vscale: torch.Tensor, n_roll: int = 0, robot_roll: torch.Tensor | None = None,
@@ -266,6 +261,8 @@ class ResponseRNNNet(torch.nn.Module):
         some_nbr = (a_nbr.any(dim=-1) | ~act_nodes).all(dim=1).tolist()
         all_nbr = a_nbr.flatten(1).all(dim=1).tolist()
 
+        nbr_flat, d_nbr = plan.nbr.flatten(), plan.nbr.shape[1]
+
         def step(emb_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
             h_e, c_e, h_n, c_n = state
             h1, c1 = lstm_pointwise(bank.mm(torch.cat([emb_e, h_e, ones_e], dim=1), w_e), c_e, he, inplace)
@@ -275,8 +272,8 @@ class ResponseRNNNet(torch.nn.Module):
                 keep = act[t][:, None]
                 h_e, c_e = torch.where(keep, h1, h_e), torch.where(keep, c1, c_e)
             # attention of each node over its active outgoing spatial edges (scores scaled by m / sqrt(d_e))
-            h_t = h_e[plan.temporal_row]
-            vals = h_e[plan.nbr]  # [Rn, D, He]
+            h_t = h_e.index_select(0, plan.temporal_row)
+            vals = h_e.index_select(0, nbr_flat).view(rn, d_nbr, he)  # [Rn, D, He]
             u = (h_t @ att) * m_scale[t]
             scores = torch.bmm(vals, u[:, :, None]).squeeze(-1)
             w = torch.softmax(scores if all_nbr[t] else scores + neg[t], dim=1)

@@ -21,6 +21,7 @@ from torch import nn
 from trajkit import zoo
 from trajkit.batch import Batch, Prediction
 from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.grouped import inference_cached
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
 from trajkit.models.response_rnn import (
     default_params,
@@ -35,16 +36,24 @@ MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
 
 
-def grid_cells(pos_m: torch.Tensor, active: torch.Tensor, grid: int, extent: float) -> torch.Tensor:
+def pair_mask(active: torch.Tensor) -> torch.Tensor:
+    """[..., N, N] bool: both agents active and i != j (the pairs that may share a grid)."""
+    n = active.shape[-1]
+    eye = torch.eye(n, dtype=torch.bool, device=active.device)
+    return active[..., :, None] & active[..., None, :] & ~eye
+
+
+def grid_cells(pos_m: torch.Tensor, active: torch.Tensor | None, grid: int, extent: float,
+               pairs: torch.Tensor | None = None) -> torch.Tensor:
     """One-hot occupancy [..., N, N, G*G]: entry (i, j, c) = 1 when agent j (active, j != i) lies in cell c of the
-    G x G grid of width `extent` metres centred on agent i (active). pos_m [..., N, 2] metres, active [..., N]."""
-    n = pos_m.shape[-2]
+    G x G grid of width `extent` metres centred on agent i (active). pos_m [..., N, 2] metres, active [..., N];
+    or `pairs` = pair_mask(active), when the same agents are active at many steps (the roll-out)."""
+    ok = pair_mask(active) if pairs is None else pairs
     off = pos_m[..., None, :, :] - pos_m[..., :, None, :]  # [..., i, j, 2] = x_j - x_i
-    cell = torch.floor((off + extent / 2) * (grid / extent)).long()
-    inside = ((cell >= 0) & (cell < grid)).all(dim=-1)
-    eye = torch.eye(n, dtype=torch.bool, device=pos_m.device)
-    ok = inside & active[..., :, None] & active[..., None, :] & ~eye
-    idx = (cell[..., 0] * grid + cell[..., 1]).clamp(0, grid * grid - 1)
+    cell = off.mul_(grid / extent).add_(grid / 2).floor_()  # cell coordinates, float
+    inner = cell.clamp(0, grid - 1)
+    ok = ok & (inner == cell).all(dim=-1)  # inside the grid
+    idx = (inner @ torch.tensor([float(grid), 1.0], dtype=inner.dtype, device=inner.device)).long()
     onehot = pos_m.new_zeros(*idx.shape, grid * grid)
     return onehot.scatter_(-1, idx[..., None], ok[..., None].to(pos_m.dtype))
 
@@ -61,9 +70,10 @@ class SocialLSTMNet(nn.Module):
         self.head = nn.Linear(hidden, 5)
 
     def pool_weight(self) -> torch.Tensor:
-        """The social embedding's weight rearranged [H, C * D] for `pool` (once per pass)."""
+        """The social embedding's weight rearranged [H, C * D] for `pool` (once per pass; cached for inference)."""
         c = self.grid * self.grid
-        return self.social.weight.view(-1, c, self.hidden).permute(2, 1, 0).reshape(self.hidden, -1)
+        return inference_cached(self, "pool", lambda: self.social.weight.view(-1, c, self.hidden).permute(2, 1, 0)
+                                .reshape(self.hidden, -1))
 
     def pool(self, onehot: torch.Tensor, h: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed].
@@ -76,11 +86,11 @@ class SocialLSTMNet(nn.Module):
 
     def run(self, pos_std: torch.Tensor, pos_m: torch.Tensor, active: torch.Tensor, extent: float, n_roll: int = 0,
             roll_active: torch.Tensor | None = None, unit: torch.Tensor | None = None,
-            std: torch.Tensor | None = None, outputs_from: int = 0,
+            std: torch.Tensor | None = None, mean: torch.Tensor | None = None, outputs_from: int = 0,
             sample: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """T0 given steps (pos_std/pos_m [B, N, T0, 2], active [B, N, T0]), then `n_roll` steps fed back with the
         predicted means (or draws); outputs are next displacements in velocity units (`unit` [2]: metres per unit;
-        `std` [2]: metres per standardised position unit).
+        `mean`, `std` [2]: the standardisation, pos_std = (pos_m - mean) / std).
         Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
         (metres)."""
         b, n, t0, _ = pos_std.shape
@@ -107,17 +117,20 @@ class SocialLSTMNet(nn.Module):
         outs = [self.head(torch.stack(hs, dim=1)).view(b, n, len(hs), 5)] if hs else []
         fed: list[torch.Tensor] = []
         if n_roll:
-            assert roll_active is not None and unit is not None and std is not None
-            x_std = pos_std[:, :, -1]
+            assert roll_active is not None and unit is not None and std is not None and mean is not None
             x_m = pos_m[:, :, -1]
             out = outs[0][:, :, -1] if outs else self.head(h).view(b, n, 5)
             persist = None if bool(roll_active.all()) else roll_active
+            pairs = pair_mask(roll_active)
+            # the embedding of the standardised position, applied to metres: W / std, b - W (mean / std)
+            w_m = self.embed.weight / std
+            b_m = self.embed.bias - w_m @ mean
             for _ in range(n_roll):
-                d = (draw(gaussian_params(out), generator) if sample else out[..., :2]) * unit  # metres
-                x_std = x_std + d / std
-                x_m = x_m + d
-                onehot = grid_cells(x_m, roll_active, self.grid, extent)
-                h, c = step(torch.relu(self.embed(x_std)), onehot, persist, h, c)
+                mu = draw(gaussian_params(out), generator) if sample else out[..., :2]
+                x_m = torch.addcmul(x_m, mu, unit)  # metres
+                onehot = grid_cells(x_m, None, self.grid, extent, pairs)
+                emb = torch.relu(torch.nn.functional.linear(x_m, w_m, b_m))
+                h, c = step(emb, onehot, persist, h, c)
                 out = self.head(h).view(b, n, 5)
                 outs.append(out[:, :, None])
                 fed.append(x_m)
@@ -174,7 +187,8 @@ class SocialLSTM(TorchTrajectoryModel):
         pos_std = self._std(pos_m)
         last = mask[:, :, -1]
         raw, fed = self.net.run(pos_std, pos_m, mask, float(self.config["neighbourhood"]), n_roll=pred - 1,
-                                roll_active=last, unit=self._unit(), std=self.std_t, outputs_from=obs - 1,
+                                roll_active=last, unit=self._unit(), std=self.std_t, mean=self.mean_t,
+                                outputs_from=obs - 1,
                                 sample=sample, generator=generator)
         p = gaussian_params(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
         unit = self._unit()
