@@ -12,6 +12,7 @@ pair per step (before); `impl=grouped` runs all type pairs in one call (after).
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -19,6 +20,8 @@ from collections.abc import Callable
 import torch
 
 from trajkit import zoo
+from trajkit.batch import Batch
+from trajkit.models.response_rnn import repeat_batch
 from trajkit.scenes import crowd_batch
 
 OBS, PRED = 20, 20
@@ -62,6 +65,15 @@ def model(name: str, **config: object):
     return zoo.get(name)({**cfg, **config})
 
 
+def candidate_paths(batch: Batch, k: int) -> torch.Tensor:
+    """k planned robot futures [k, PRED, 2] from the robot's last observed position: headings spread over the
+    circle at 1 m/s (15 Hz)."""
+    start = batch.robot_pos[0, batch.obs_len - 1]
+    ang = torch.arange(k, dtype=torch.float32) * (2 * math.pi / k)
+    steps = torch.arange(1, batch.pred_len + 1, dtype=torch.float32)[None, :, None] / 15.0
+    return start + steps * torch.stack([ang.cos(), ang.sin()], dim=-1)[:, None, :]
+
+
 def latency(args: argparse.Namespace) -> None:
     """Latency cases."""
     calls = args.calls
@@ -74,6 +86,15 @@ def latency(args: argparse.Namespace) -> None:
             print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper), flush=True)
             if impl == "grouped" and comp == "pedestrians":
                 print(f"    = {srnn5[1] / ms:.1f}x faster than {srnn5[0]} {srnn5[1]:g} ms", flush=True)
+    # planning: one window, K candidate robot paths evaluated in one batched call (the mission's use)
+    m = model("rrnn_vel")
+    b = crowd_batch(1, 5, OBS, PRED, types=("pedestrian",), seed=1)
+    for k in (16, 64):
+        bk = repeat_batch(b, k)
+        paths = candidate_paths(b, k)
+        ms = median_ms(lambda m=m, bk=bk, paths=paths: m.predict(bk, robot_future=paths), max(calls // 5, 5), 2)
+        print(line(f"ResponseRNN 5 agents 20 steps, {k} candidate robot paths in one call", ms) +
+              f"  = {ms / k:.2f} ms per path", flush=True)
     b50 = crowd_batch(1, 50, OBS, PRED, types=MIXED, extent=20.0, seed=2)
     n50 = max(calls // 5, 5)
     for impl in ("loop", "grouped"):
