@@ -74,16 +74,58 @@ def candidate_paths(batch: Batch, k: int) -> torch.Tensor:
     return start + steps * torch.stack([ang.cos(), ang.sin()], dim=-1)[:, None, :]
 
 
+def gemm_rate() -> float:
+    """Measured float32 matmul throughput at the current torch thread count, MAC/s (best of 20 products
+    [2048, 196] x [196, 512], the shape of an edge-LSTM step): the unit of the arithmetic floors printed below."""
+    a, w = torch.randn(2048, 196), torch.randn(196, 512)
+    for _ in range(3):
+        a @ w
+    best = min(_timed(lambda: a @ w) for _ in range(20))
+    return 2048 * 196 * 512 / best
+
+
+def _timed(fn: Callable[[], object]) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def rrnn_macs(n: int, steps: int, embed: int = 64, he: int = 128, hn: int = 64) -> float:
+    """Multiply-accumulates of the ResponseRNN matmuls for n agents (all present, full graph) over `steps` steps:
+    n(n-1) + n spatial edges and n temporal edges, each an LSTM step [embed + he] x 4he; per node the [2he] x embed
+    embedding, the [2 embed + hn] x 4hn LSTM step and the attention's he x he map."""
+    edges = n * (n - 1) + 2 * n
+    node = 2 * he * embed + (2 * embed + hn) * 4 * hn + he * he + n * 2 * he
+    return steps * (edges * (embed + he) * 4 * he + n * node)
+
+
+def slstm_macs(n: int, steps: int, hidden: int = 128, embed: int = 64, social: int = 64, cells: int = 16) -> float:
+    """Multiply-accumulates of the Social-LSTM matmuls: per agent and step the per-cell projection of its hidden
+    state [hidden] x [cells x social], the pooling over n neighbours and the LSTM step [embed + social + hidden] x
+    4 hidden."""
+    return steps * n * (hidden * cells * social + n * cells * social + (embed + social + hidden) * 4 * hidden)
+
+
+def floor_note(macs: float, rate: float) -> str:
+    """' (arithmetic floor X ms)': the time the matmuls alone take at the measured GEMM rate."""
+    return f"  (matmul floor {macs / rate * 1e3:.2f} ms at {rate / 1e9:.0f} GMAC/s)"
+
+
 def latency(args: argparse.Namespace) -> None:
     """Latency cases."""
     calls = args.calls
+    rate = gemm_rate()
+    steps = OBS + PRED - 1
+    print(f"float32 matmul, {torch.get_num_threads()} thread(s): {rate / 1e9:.0f} GMAC/s; floors below = matmul work / "
+          "that rate", flush=True)
     paper, srnn5, srnn50 = ("the paper (GPU)", 250.0), ("public SRNN", 41.0), ("public SRNN", 1170.0)
     for impl in ("loop", "grouped"):
         m = model("rrnn_vel", impl=impl)
         for comp, types in (("pedestrians", ("pedestrian",)), ("mixed types", MIXED)):
             b = crowd_batch(1, 5, OBS, PRED, types=types, seed=1)
             ms = median_ms(lambda m=m, b=b: m.predict(b), calls)
-            print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper), flush=True)
+            print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper)
+                  + floor_note(rrnn_macs(5, steps), rate), flush=True)
             if impl == "grouped" and comp == "pedestrians":
                 print(f"    = {srnn5[1] / ms:.1f}x faster than {srnn5[0]} {srnn5[1]:g} ms", flush=True)
     # planning: one window, K candidate robot paths evaluated in one batched call (the mission's use)
@@ -100,7 +142,8 @@ def latency(args: argparse.Namespace) -> None:
     for impl in ("loop", "grouped"):
         m = model("rrnn_vel", impl=impl)
         ms = median_ms(lambda m=m: m.predict(b50), n50, warmup=2)
-        print(line(f"ResponseRNN 50 agents 20 steps (full graph, mixed types, impl={impl})", ms, srnn50), flush=True)
+        print(line(f"ResponseRNN 50 agents 20 steps (full graph, mixed types, impl={impl})", ms, srnn50)
+              + floor_note(rrnn_macs(50, steps), rate), flush=True)
     for r in (4.0, 2.0):
         mr = model("rrnn_vel", radius=r)
         ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
@@ -110,7 +153,7 @@ def latency(args: argparse.Namespace) -> None:
         for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
             b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
             ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
-            print(line(f"SLSTM {n} agents 20 steps", ms, base), flush=True)
+            print(line(f"SLSTM {n} agents 20 steps", ms, base) + floor_note(slstm_macs(n, steps), rate), flush=True)
             if n == 5:
                 print(f"    = {300.0 / ms:.1f}x faster than the paper's S-LSTM 300 ms", flush=True)
 
