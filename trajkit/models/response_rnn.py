@@ -173,6 +173,7 @@ class ResponseRNNNet(torch.nn.Module):
         self.n_types = n_types
         self.velocity = velocity
         self.residual = residual and not velocity  # RRNN-Pos: mean = current position + output
+        self.incremental = velocity or self.residual  # the output is a step from the current position
         self.impl = impl
         self.edge_hidden, self.node_hidden, self.att_dim = edge_hidden, node_hidden, att_dim
         n_edge_groups = n_types * (n_types + 1) + n_types
@@ -316,10 +317,7 @@ class ResponseRNNNet(torch.nn.Module):
             r_prev = pos[last][plan.robot_slot]
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
-                if self.velocity:
-                    new = torch.addcmul(x_prev, mu, vscale)
-                else:
-                    new = torch.addcmul(x_prev, mu, vscale) if self.residual else mu
+                new = torch.addcmul(x_prev, mu, vscale) if self.incremental else mu
                 z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
                 e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
                 step(torch.relu(_tiny(e_in, ew_roll, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
@@ -500,12 +498,11 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     fed = fed[:, rows]
     last_obs = (batch.pos[wb, wi, obs - 1] - mean) / std  # [Nn, 2]
     final = draw(p[-1], generator) if sample else p[-1, :, :2]
-    if net.velocity:
-        final = (fed[-1] if len(fed) else last_obs) + final * vscale
-    elif net.residual:  # positions relative to the previous (fed-back) position
+    if net.incremental:  # outputs are steps (velocity units) from the previous, fed-back position
         before = torch.cat([last_obs[None], fed], dim=0)  # [P, Nn, 2] the position each step starts from
-        p = torch.cat([torch.addcmul(before, p[..., :2], vscale), p[..., 2:4] * vscale, p[..., 4:]], dim=-1)
         final = before[-1] + final * vscale
+        if net.residual:  # RRNN-Pos: the Gaussians of the positions themselves
+            p = torch.cat([torch.addcmul(before, p[..., :2], vscale), p[..., 2:4] * vscale, p[..., 4:]], dim=-1)
     path = torch.cat([fed, final[None]], dim=0)  # [P, Nn, 2] standardised
     p = p.transpose(0, 1)  # [Nn, P, 5]
     if net.velocity:  # one-step displacement Gaussians -> Gaussians of the position (covariances add)
