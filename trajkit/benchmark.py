@@ -80,7 +80,8 @@ def code_hash(cls: type) -> str:
     h = hashlib.sha256()
     mods = {c.__module__ for c in cls.__mro__ if c.__module__.startswith("trajkit")} | {"trajkit.training"}
     for mod in sorted(mods):
-        h.update(Path(inspect.getsourcefile(sys.modules[mod]) or "").read_bytes())
+        src = inspect.getsourcefile(sys.modules[mod])
+        h.update(Path(src).read_bytes() if src else mod.encode())
     return h.hexdigest()
 
 

@@ -214,7 +214,8 @@ class ResponseRNNNet(torch.nn.Module):
         pos [T0, S + 1, 2] standardised slot positions (robot slots hold R^{t+1}); act [T0, Rb] bank rows active;
         in_keep [T0, Rb] multiplier of each edge input (0 for an invalid displacement or an ablated robot input);
         in_scale [Rb, 2] per-row input scale (1 / vscale for temporal edges: displacements in velocity units);
-        vscale [2] the velocity unit in standardised position units (RRNN-Vel outputs velocities in it).
+        vscale [2] the velocity unit in standardised position units (RRNN-Vel and residual RRNN-Pos outputs are steps
+        in it).
         Roll-out steps use robot_roll [n_roll, B, 2] (R^{t+1}), keep the activity of the last given step (the graph
         persists) and feed back the predicted mean (or a draw when `sample`). Returns raw outputs
         [T0 - outputs_from + n_roll, Rn, 5] (the next step after each given step from `outputs_from` on and after each
@@ -549,15 +550,13 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     counted = batch.mask[wb, wi, : batch.obs_len].float().mean(dim=1) >= 0.5  # [Nn]
     valid = present[:-1] & present[1:] & counted[None]
     x = (x_m - mean) / std
+    # outputs that are steps (RRNN-Vel, residual RRNN-Pos) are scored on the step in velocity units; for the residual
+    # form that is the position NLL up to a constant
+    nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale if net.incremental else x[1:])
     if net.velocity:
-        nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale)
         speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * hz
         weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
     else:
-        if net.residual:  # mean = x_t + output * vscale, sigma = output sigma * vscale (positions, in vscale units)
-            nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale)
-        else:
-            nll = bivariate_nll(p, x[1:])
         weight = valid.to(p.dtype)
     return (nll * weight).sum() / valid.sum().clamp(min=1)
 

@@ -53,7 +53,7 @@ def grid_cells(pos_m: torch.Tensor, active: torch.Tensor | None, grid: int, exte
     cell = off.mul_(grid / extent).add_(grid / 2).floor_()  # cell coordinates, float
     inner = cell.clamp(0, grid - 1)
     ok = ok & (inner == cell).all(dim=-1)  # inside the grid
-    idx = (inner @ torch.tensor([float(grid), 1.0], dtype=inner.dtype, device=inner.device)).long()
+    idx = inner[..., 1].add(inner[..., 0], alpha=grid).long()  # cell x * G + cell y
     onehot = pos_m.new_zeros(*idx.shape, grid * grid)
     return onehot.scatter_(-1, idx[..., None], ok[..., None].to(pos_m.dtype))
 
