@@ -162,14 +162,15 @@ def _model(cls, **config):
 
 @pytest.mark.parametrize("cls", [RRNNPos, RRNNVel])
 @pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded", "index",
-                                    {"residual": False}])
+                                    {"residual": False}, {"fused": False}, {"fused": False, "radius": 2.5},
+                                    {"fused": False, "impl": "loop"}])
 def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
     if config == "padded":  # force the padded layout (one bmm per step) rather than the sorted one
         monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
         config = {}
     if config == "index":  # force the roll-out's edge inputs by index lookups rather than the dense matrix
         monkeypatch.setattr(response_rnn, "INCIDENCE_DENSE_LIMIT", 0)
-        config = {}
+        config = {"fused": False}  # (the fused kernel always looks edge inputs up by index)
     model = _model(cls, **config)
     batch = _mixed_batch()
     with torch.no_grad():

@@ -135,6 +135,11 @@ class TorchTrajectoryModel(TrajectoryModel):
         """Standardisation std [2] as a float32 tensor on the model's device."""
         return torch.tensor(self.stats["std"], dtype=torch.float32, device=self.device)
 
+    def eval_mode(self) -> None:
+        """Put the network in evaluation mode (nothing to do, and no module walk, when it already is)."""
+        if self.net.training:
+            self.net.eval()
+
     def to(self, device: str | torch.device) -> TorchTrajectoryModel:
         """Move the network to `device` ("cpu", "cuda"); refuse cuda when absent."""
         device = torch.device(device)

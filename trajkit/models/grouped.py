@@ -189,6 +189,15 @@ class Layout:
         """The weights [G, ...] this layout multiplies with: the present groups' [Gp, ...]."""
         return w.index_select(0, self.present)
 
+    def segments(self) -> torch.Tensor:
+        """[S, 3] int64 (index into the `select`ed weights, first row, end row) of every block of rows that one
+        weight multiplies: a padded layout's blocks, or a sorted layout's non-empty groups (the fused kernels)."""
+        if self.padded:
+            gp, blk = int(self.present.shape[0]), self.block
+            return torch.tensor([(i, i * blk, (i + 1) * blk) for i in range(gp)], dtype=torch.long).view(-1, 3)
+        assert self.groups is not None
+        return torch.tensor(self.groups.bounds, dtype=torch.long).view(-1, 3)
+
     def rows_of(self, v: torch.Tensor) -> torch.Tensor:
         """A per-group tensor [G, ...] expanded to one entry per row [R, ...] (e.g. biases)."""
         return v[self.group]

@@ -30,6 +30,7 @@ import torch
 from trajkit import zoo
 from trajkit.batch import Batch, Prediction
 from trajkit.errors import TrajkitError
+from trajkit.models import fused
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.grouped import (
     GroupedLinear,
@@ -150,9 +151,11 @@ def gaussian_params(raw: torch.Tensor) -> torch.Tensor:
     return torch.cat([raw[..., :2], torch.exp(raw[..., 2:4].clamp(-10.0, 10.0)), torch.tanh(raw[..., 4:5])], dim=-1)
 
 
-def draw(params: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """One draw per row from bivariate Gaussians params [..., 5] -> [..., 2]."""
-    z = torch.randn((*params.shape[:-1], 2), generator=generator, dtype=params.dtype).to(params.device)
+def draw(params: torch.Tensor, generator: torch.Generator | None, z: torch.Tensor | None = None) -> torch.Tensor:
+    """One draw per row from bivariate Gaussians params [..., 5] -> [..., 2]; `z` [..., 2]: standard normal noise
+    drawn beforehand (else drawn here from `generator`)."""
+    if z is None:
+        z = torch.randn((*params.shape[:-1], 2), generator=generator, dtype=params.dtype).to(params.device)
     rho = params[..., 4]
     x = params[..., 0] + params[..., 2] * z[..., 0]
     y = params[..., 1] + params[..., 3] * (rho * z[..., 0] + torch.sqrt((1 - rho**2).clamp(min=0)) * z[..., 1])
@@ -168,8 +171,10 @@ class ResponseRNNNet(torch.nn.Module):
     """The ResponseRNN network over standardised coordinates (see the module docstring for the graph)."""
 
     def __init__(self, n_types: int, embed: int = 64, edge_hidden: int = 128, node_hidden: int = 64,
-                 att_dim: int = 64, velocity: bool = False, impl: str = "grouped", residual: bool = False):
+                 att_dim: int = 64, velocity: bool = False, impl: str = "grouped", residual: bool = False,
+                 fused: bool = True):
         super().__init__()
+        self.fused = fused  # inference on the CPU through the fused C++ roll-out (trajkit.models.fused)
         self.n_types = n_types
         self.velocity = velocity
         self.residual = residual and not velocity  # RRNN-Pos: mean = current position + output
@@ -250,12 +255,35 @@ class ResponseRNNNet(torch.nn.Module):
         both = torch.cat([pos, prev], dim=1)  # [T0, 2(S+1), 2]
         in_a, in_b = plan.in_a, plan.in_b
         e_in = (both[:, in_a] - both[:, in_b]) * (in_keep[..., None] * in_scale)
-        if start is None:
-            emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
-            emb_x_all = torch.relu(_tiny(pos[:, plan.node_slot], nx_w, nx_b))  # [T0, Rn, E]
+        x_nodes = pos[:, plan.node_slot]
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
         m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
+        noise = (torch.randn((n_roll, rn, 2), generator=generator, dtype=pos.dtype).to(pos.device)
+                 if sample and n_roll else None)
+        last = t0 - 1
+
+        def roll_weights() -> torch.Tensor:
+            """The edge-input embedding weights of the roll-out, input masks and scales folded in (persisting nodes
+            always have a previous position during the roll-out: displacements are valid)."""
+            keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None] * in_scale
+            return ew_in * keep_in[:, :, None]
+
+        if self.fused and not (keep_state and n_roll) and fused.applies(pos):
+            roll = []
+            if n_roll:
+                assert robot_roll is not None
+                roll = [robot_roll, *_incidence_index(plan, rn), roll_weights(), x_nodes[last],
+                        pos[last][plan.robot_slot], vscale, pos.new_zeros(0) if noise is None else noise]
+            raw, fed_k, *final = fused.ops().rrnn_rollout(
+                [w_e, w_n, w_nh, hd_w, att],
+                [bank.segments(), node.segments(), plan.temporal_row, plan.nbr, hd_b, ew_in, eb_in, nx_w, nx_b],
+                [e_in, x_nodes, act, act_nodes, a_nbr, m_scale[..., 0]], roll,
+                [] if start is None else [*start[0], start[1]], outputs_from, n_roll, self.incremental)
+            if keep_state:
+                self.last_state = (final, raw[-1] if raw.shape[0] else head(final[2]))
+            return raw, fed_k
+
         neg = torch.zeros_like(a_nbr, dtype=pos.dtype).masked_fill(~a_nbr, -1e30)
         a_f = a_nbr.to(pos.dtype)
         full_e = act.all(dim=1).tolist()
@@ -291,6 +319,9 @@ class ResponseRNNNet(torch.nn.Module):
                 h_n, c_n = torch.where(keep_n, h2, h_n), torch.where(keep_n, c2, c_n)
             state[:] = [h_e, c_e, h_n, c_n]
 
+        if start is None:
+            emb_e_all = torch.relu(_tiny(e_in, ew_in, eb_in))  # [T0, Rb, E]
+            emb_x_all = torch.relu(_tiny(x_nodes, nx_w, nx_b))  # [T0, Rn, E]
         state = [pos.new_zeros(rb, he), pos.new_zeros(rb, he), pos.new_zeros(rn, hn), pos.new_zeros(rn, hn)]
         hs: list[torch.Tensor] = []
         if start is None:
@@ -308,16 +339,13 @@ class ResponseRNNNet(torch.nn.Module):
         fed: list[torch.Tensor] = []
         if n_roll:
             assert robot_roll is not None
-            last = t0 - 1
-            # persisting nodes always have a previous position during the roll-out: displacements are valid
-            keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None] * in_scale
-            ew_roll = ew_in * keep_in[:, :, None]  # input masks and scales folded into the embedding weights
+            ew_roll = roll_weights()
             inc = _incidence(plan, rn)  # edge inputs = inc @ [nodes now, robots now, nodes before, robots before]
             out = outs[0][-1] if outs else head(state[2])
             x_prev = pos[last][plan.node_slot]
             r_prev = pos[last][plan.robot_slot]
             for r in range(n_roll):
-                mu = draw(gaussian_params(out), generator) if sample else out[:, :2]
+                mu = draw(gaussian_params(out), generator, noise[r]) if noise is not None else out[:, :2]
                 new = torch.addcmul(x_prev, mu, vscale) if self.incremental else mu
                 z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
                 e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
@@ -334,9 +362,9 @@ INCIDENCE_DENSE_LIMIT = 1 << 22
 """Largest dense edge-input matrix (entries) used in a roll-out; beyond it, two index lookups per step."""
 
 
-def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+def _incidence_index(plan: GraphPlan, n_node_rows: int) -> tuple[torch.Tensor, torch.Tensor]:
     """How each edge-bank row's input is made from z = [node rows now, robots now, node rows before, robots before]:
-    a dense +1/-1 matrix [Rb, len(z)] for small graphs (one matmul per step), else (plus, minus) indices into z."""
+    z[plus] - z[minus] (dummy rows: some difference; they are never active)."""
     dev = plan.slot_a.device
     b = int(plan.robot_slot.shape[0])
     width = n_node_rows + b
@@ -346,6 +374,14 @@ def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.
     col[plan.robot_slot] = n_node_rows + torch.arange(b, device=dev)
     plus = col[plan.slot_a]
     minus = torch.where(plan.spatial, col[plan.slot_b], col[plan.slot_b] + width)
+    return plus, minus
+
+
+def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """The same as a dense +1/-1 matrix [Rb, len(z)] for small graphs (one matmul per step), else the indices."""
+    dev = plan.slot_a.device
+    plus, minus = _incidence_index(plan, n_node_rows)
+    width = n_node_rows + int(plan.robot_slot.shape[0])
     real_e = plan.bank.real
     rb = int(plan.slot_a.shape[0])
     if rb * 2 * width > INCIDENCE_DENSE_LIMIT:
@@ -637,6 +673,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "fallback_type": "",  # type used for unseen types; "" = the most frequent training type
         "zero_robot": False,  # ablation: the robot's planned-position input is zeroed (edges to it get 0 offsets)
         "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
+        "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
         "residual": True,  # RRNN-Pos: the mean is the current position + the output (False: absolute positions)
         "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
         "slow_weight": 0.2,  # ... weigh this much
@@ -658,7 +695,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         c = self.config
         return ResponseRNNNet(len(types), int(c["embed"]), int(c["edge_hidden"]), int(c["node_hidden"]),
                               int(c["att_dim"]), velocity=self.velocity, impl=str(c["impl"]),
-                              residual=bool(c["residual"]))
+                              residual=bool(c["residual"]), fused=bool(c["fused"]))
 
     def prepare(self, train: Any) -> None:
         """Take the node types (and the fallback for unseen ones) from the training windows; rebuild the network."""
@@ -697,7 +734,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
-        self.net.eval()
+        self.eval_mode()
         batch = batch.to(self.device).with_robot_future(robot_future)
         parts = [rollout(self.net, slice_batch(batch, sl), **self._args())[0]
                  for sl in window_chunks(batch, MAX_EDGES_PER_PASS)]
@@ -707,7 +744,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back a draw from the predicted Gaussian: [k, B, N, P, 2] metres."""
-        self.net.eval()
+        self.eval_mode()
         batch = batch.to(self.device).with_robot_future(robot_future)
         g = torch.Generator().manual_seed(seed)
         parts = []

@@ -20,6 +20,7 @@ from torch import nn
 
 from trajkit import zoo
 from trajkit.batch import Batch, Prediction
+from trajkit.models import fused
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.grouped import inference_cached
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
@@ -61,9 +62,10 @@ def grid_cells(pos_m: torch.Tensor, active: torch.Tensor | None, grid: int, exte
 class SocialLSTMNet(nn.Module):
     """Position embedding + social-tensor embedding -> shared LSTM cell -> Gaussian head."""
 
-    def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4):
+    def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4, fused: bool = True):
         super().__init__()
         self.hidden, self.grid = hidden, grid
+        self.fused = fused  # inference on the CPU through the fused C++ roll-out (trajkit.models.fused)
         self.embed = nn.Linear(2, embed)
         self.social = nn.Linear(grid * grid * hidden, social_embed)
         self.cell = nn.LSTMCell(embed + social_embed, hidden)
@@ -74,6 +76,19 @@ class SocialLSTMNet(nn.Module):
         c = self.grid * self.grid
         return inference_cached(self, "pool", lambda: self.social.weight.view(-1, c, self.hidden).permute(2, 1, 0)
                                 .reshape(self.hidden, -1))
+
+    def fused_weights(self) -> list[torch.Tensor]:
+        """The weights in the fused kernel's layout (see slstm_rollout in fused_rollout.cpp); cached for inference.
+        The LSTM's input and hidden weights and both biases become one [E + D + H + 1 + pad, 4H] matrix with the
+        gates reordered from torch's (i, f, g, o) to (i, f, o, g)."""
+        def build() -> list[torch.Tensor]:
+            cell, h = self.cell, self.hidden
+            order = torch.cat([torch.arange(0, 2 * h), torch.arange(3 * h, 4 * h), torch.arange(2 * h, 3 * h)])
+            w = torch.cat([cell.weight_ih.T, cell.weight_hh.T, (cell.bias_ih + cell.bias_hh)[None]], dim=0)
+            w = torch.cat([w, w.new_zeros((-w.shape[0]) % 4, w.shape[1])])[:, order.to(w.device)]
+            return [w.contiguous(), self.pool_weight().contiguous(), self.social.bias, self.head.weight.T.contiguous(),
+                    self.head.bias, self.embed.weight.T.contiguous(), self.embed.bias]
+        return inference_cached(self, "fused", build)
 
     def pool(self, onehot: torch.Tensor, h: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed].
@@ -94,6 +109,11 @@ class SocialLSTMNet(nn.Module):
         Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
         (metres)."""
         b, n, t0, _ = pos_std.shape
+        noise = (torch.randn((n_roll, b, n, 2), generator=generator, dtype=pos_std.dtype).to(pos_std.device)
+                 if sample and n_roll else None)
+        if self.fused and fused.applies(pos_std):
+            return self._run_fused(pos_std, pos_m, active, extent, n_roll, roll_active, unit, std, mean, outputs_from,
+                                   noise)
         cells = grid_cells(pos_m.transpose(1, 2), active.transpose(1, 2), self.grid, extent)  # [B, T0, N, N, C]
         emb_all = torch.relu(self.embed(pos_std))  # [B, N, T0, E]
         h = pos_std.new_zeros(b * n, self.hidden)
@@ -125,8 +145,8 @@ class SocialLSTMNet(nn.Module):
             # the embedding of the standardised position, applied to metres: W / std, b - W (mean / std)
             w_m = self.embed.weight / std
             b_m = self.embed.bias - w_m @ mean
-            for _ in range(n_roll):
-                mu = draw(gaussian_params(out), generator) if sample else out[..., :2]
+            for r in range(n_roll):
+                mu = draw(gaussian_params(out), generator, noise[r]) if noise is not None else out[..., :2]
                 x_m = torch.addcmul(x_m, mu, unit)  # metres
                 onehot = grid_cells(x_m, None, self.grid, extent, pairs)
                 emb = torch.relu(torch.nn.functional.linear(x_m, w_m, b_m))
@@ -136,6 +156,28 @@ class SocialLSTMNet(nn.Module):
                 fed.append(x_m)
         raw = torch.cat(outs, dim=2) if outs else pos_std.new_zeros(b, n, 0, 5)
         return raw, (torch.stack(fed, dim=2) if fed else pos_std.new_zeros(b, n, 0, 2))
+
+    def _run_fused(self, pos_std: torch.Tensor, pos_m: torch.Tensor, active: torch.Tensor, extent: float, n_roll: int,
+                   roll_active: torch.Tensor | None, unit: torch.Tensor | None, std: torch.Tensor | None,
+                   mean: torch.Tensor | None, outputs_from: int, noise: torch.Tensor | None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`run` as one call of the fused C++ roll-out (same inputs and outputs; no autograd)."""
+        b, n, t0, _ = pos_std.shape
+        weights = self.fused_weights()
+        roll = []
+        if n_roll:
+            assert roll_active is not None and unit is not None and std is not None and mean is not None
+            w_m = self.embed.weight / std  # the embedding applied to metres, as in `run`
+            weights = [*weights, w_m.T.contiguous(), self.embed.bias - w_m @ mean]
+            roll = [roll_active.reshape(b * n), unit,
+                    pos_std.new_zeros(0) if noise is None else noise.reshape(n_roll, b * n, 2)]
+
+        def flat(x: torch.Tensor) -> torch.Tensor:  # [B, N, T, ...] -> [T, B * N, ...]
+            return x.movedim(2, 0).reshape(t0, b * n, *x.shape[3:])
+
+        raw, fed = fused.ops().slstm_rollout(weights, [flat(pos_std), flat(pos_m), flat(active)], roll, n, self.grid,
+                                             float(extent), outputs_from, n_roll)
+        return (raw.view(-1, b, n, 5).permute(1, 2, 0, 3), fed.view(n_roll, b, n, 2).permute(1, 2, 0, 3))
 
 
 @zoo.register("slstm")
@@ -149,11 +191,13 @@ class SocialLSTM(TorchTrajectoryModel):
         "social_embed": 64,  # ReLU embedding of the pooled social tensor
         "grid": 4,  # G: the pooling grid is G x G cells ...
         "neighbourhood": 4.0,  # ... over this many metres, centred on the agent
+        "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
     }
 
     def build(self) -> nn.Module:
         c = self.config
-        return SocialLSTMNet(int(c["hidden"]), int(c["embed"]), int(c["social_embed"]), int(c["grid"]))
+        return SocialLSTMNet(int(c["hidden"]), int(c["embed"]), int(c["social_embed"]), int(c["grid"]),
+                             fused=bool(c["fused"]))
 
     def _std(self, pos: torch.Tensor) -> torch.Tensor:
         return (pos - self.mean_t) / self.std_t
@@ -203,7 +247,7 @@ class SocialLSTM(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll out batch.pred_len steps feeding back the predicted means (the robot's plan is not used)."""
-        self.net.eval()
+        self.eval_mode()
         batch = batch.to(self.device)
         parts = [self._rollout(slice_batch(batch, sl))[0] for sl in window_chunks(batch, MAX_PAIRS_PER_PASS)]
         return Prediction(params=torch.cat(parts, dim=0))
@@ -212,7 +256,7 @@ class SocialLSTM(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back draws: [k, B, N, P, 2] metres."""
-        self.net.eval()
+        self.eval_mode()
         batch = batch.to(self.device)
         g = torch.Generator().manual_seed(seed)
         parts = []
