@@ -3,8 +3,10 @@
 One line per case, e.g. `ResponseRNN 5 agents 20 steps: 3.1 ms median`, with the ratio against the baseline it
 names (the paper's GPU figures, or public implementations measured on this same 2-core CPU, quoted in issue 4).
 Latency: median over `--calls` predict() calls on one window (observe 20, predict 20) after warm-up, untrained
-full-size weights (latency does not depend on their values). `impl=loop` is the layout with one LSTM call per type
-pair per step (before); `impl=grouped` runs all type pairs in one call (after).
+full-size weights (latency does not depend on their values). Three ways to run the same model, before to after:
+`torch, impl=loop` (one LSTM call per type pair per step), `torch, impl=grouped` (all type pairs in one call per
+step, a Python loop over steps) and `fused` (the default: the whole roll-out in one C++ call,
+trajkit/models/fused_rollout.cpp).
 
     PYTHONPATH=$PWD python bench/latency_graph.py [--threads 1] [--calls 100] [--quick]
 """
@@ -28,6 +30,10 @@ OBS, PRED = 20, 20
 TYPES = ["pedestrian", "biker", "car"]  # + the robot: 4 types, 16 ordered type pairs
 MIXED = ("pedestrian", "biker", "car", "pedestrian", "pedestrian")
 
+
+VARIANTS = (("torch, impl=loop", {"impl": "loop", "fused": False}), ("torch, impl=grouped", {"fused": False}),
+            ("fused", {}))
+"""The ways of running ResponseRNN compared, before to after."""
 
 CPU_TIMES: list[float] = []
 
@@ -119,14 +125,14 @@ def latency(args: argparse.Namespace) -> None:
     print(f"float32 matmul, {torch.get_num_threads()} thread(s): {rate / 1e9:.0f} GMAC/s; floors below = matmul work / "
           "that rate", flush=True)
     paper, srnn5, srnn50 = ("the paper (GPU)", 250.0), ("public SRNN", 41.0), ("public SRNN", 1170.0)
-    for impl in ("loop", "grouped"):
-        m = model("rrnn_vel", impl=impl)
+    for label, cfg in VARIANTS:
+        m = model("rrnn_vel", **cfg)
         for comp, types in (("pedestrians", ("pedestrian",)), ("mixed types", MIXED)):
             b = crowd_batch(1, 5, OBS, PRED, types=types, seed=1)
             ms = median_ms(lambda m=m, b=b: m.predict(b), calls)
-            print(line(f"ResponseRNN 5 agents 20 steps ({comp}, impl={impl})", ms, paper)
+            print(line(f"ResponseRNN 5 agents 20 steps ({comp}, {label})", ms, paper)
                   + floor_note(rrnn_macs(5, steps), rate), flush=True)
-            if impl == "grouped" and comp == "pedestrians":
+            if label == "fused" and comp == "pedestrians":
                 print(f"    = {srnn5[1] / ms:.1f}x faster than {srnn5[0]} {srnn5[1]:g} ms", flush=True)
     # planning: one window, K candidate robot paths evaluated in one batched call (the mission's use)
     m = model("rrnn_vel")
@@ -139,23 +145,25 @@ def latency(args: argparse.Namespace) -> None:
               f"  = {ms / k:.2f} ms per path", flush=True)
     b50 = crowd_batch(1, 50, OBS, PRED, types=MIXED, extent=20.0, seed=2)
     n50 = max(calls // 5, 5)
-    for impl in ("loop", "grouped"):
-        m = model("rrnn_vel", impl=impl)
+    for label, cfg in VARIANTS:
+        m = model("rrnn_vel", **cfg)
         ms = median_ms(lambda m=m: m.predict(b50), n50, warmup=2)
-        print(line(f"ResponseRNN 50 agents 20 steps (full graph, mixed types, impl={impl})", ms, srnn50)
+        print(line(f"ResponseRNN 50 agents 20 steps (full graph, mixed types, {label})", ms, srnn50)
               + floor_note(rrnn_macs(50, steps), rate), flush=True)
     for r in (4.0, 2.0):
         mr = model("rrnn_vel", radius=r)
         ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
         print(line(f"ResponseRNN 50 agents 20 steps (radius {r:g} m, mixed types)", ms, srnn50), flush=True)
     if "slstm" in zoo.names():
-        s = zoo.get("slstm")()
-        for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
-            b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
-            ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
-            print(line(f"SLSTM {n} agents 20 steps", ms, base) + floor_note(slstm_macs(n, steps), rate), flush=True)
-            if n == 5:
-                print(f"    = {300.0 / ms:.1f}x faster than the paper's S-LSTM 300 ms", flush=True)
+        for label, fused in (("torch", False), ("fused", True)):
+            s = zoo.get("slstm")({"fused": fused})
+            for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
+                b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
+                ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
+                print(line(f"SLSTM {n} agents 20 steps ({label})", ms, base) + floor_note(slstm_macs(n, steps), rate),
+                      flush=True)
+                if n == 5 and fused:
+                    print(f"    = {300.0 / ms:.1f}x faster than the paper's S-LSTM 300 ms", flush=True)
 
 
 def throughput(args: argparse.Namespace) -> None:
@@ -196,6 +204,10 @@ def main() -> None:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU, load average {load:.2f} "
           f"on {os.cpu_count()} cores", flush=True)
+    from trajkit.models import fused
+
+    print("fused kernels:", "built" if fused.ops() is not None else "unavailable: the 'fused' rows run the torch path",
+          flush=True)
     if args.only in (None, "latency"):
         latency(args)
     if args.only in (None, "throughput"):

@@ -106,3 +106,18 @@ def test_a_failed_build_falls_back_to_the_torch_path(monkeypatch):
     torch.testing.assert_close(got, expect, atol=1e-5, rtol=1e-5)
     monkeypatch.setenv("TRAJKIT_FUSED", "0")
     assert fused.ops() is None and not fused.enabled()
+
+
+@needs_kernels
+def test_fused_equals_torch_path_on_a_large_graph_with_threads():
+    """Enough rows (900 edges, 30 nodes) for the kernel to share them between threads."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        batch = crowd_batch(1, 30, 6, 5, types=("pedestrian", "biker"), gaps=True, extent=8.0, seed=9)
+        fast, slow = _both(_model(RRNNVel), lambda m: m.predict(batch).params)
+        torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+        fast, slow = _both(_slstm(), lambda m: m.predict(batch).params)
+        torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+    finally:
+        torch.set_num_threads(threads)

@@ -106,6 +106,15 @@ struct Grouped {
   }
 };
 
+// a . b over n floats (kept out of line: inlined, the compiler vectorises the caller's loop over rows instead,
+// with gathers)
+__attribute__((noinline)) float dot(const float* a, const float* b, int64_t n) {
+  float s = 0.0f;
+#pragma omp simd reduction(+ : s)
+  for (int64_t k = 0; k < n; ++k) s += a[k] * b[k];
+  return s;
+}
+
 inline void relu_affine2(const float* b, const float* w, float x0, float x1, float* out, int64_t n) {
   // out = relu(b + x0 * w[0, :] + x1 * w[1, :]) for a per-row 2 -> n map w [2, n]
 #pragma omp simd
@@ -209,11 +218,7 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
         float mx = -INFINITY;
         for (int64_t j = 0; j < d; ++j) {
           if (!a_v[v * d + j]) continue;
-          const float* hv = pxe + pnbr[v * d + j] * ie + e;
-          float s = 0.0f;
-#pragma omp simd reduction(+ : s)
-          for (int64_t k = 0; k < he; ++k) s += hv[k] * pu[v * he + k];
-          w[j] = s * ms[v];
+          w[j] = dot(pxe + pnbr[v * d + j] * ie + e, pu + v * he, he) * ms[v];
           mx = std::max(mx, w[j]);
         }
         if (mx == -INFINITY) continue;  // no active neighbour: nothing attended
