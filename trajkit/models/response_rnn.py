@@ -231,9 +231,6 @@ class ResponseRNNNet(torch.nn.Module):
         he, hn = self.edge_hidden, self.node_hidden
         rb, rn = bank.n_rows, node.n_rows
         w_e, w_n, w_nh, hd_w, att = self._weights(bank, node)
-        ones_e = _ones(rb, w_e.shape[1] - self.edge_cell.w_ih.shape[1] - he, pos)
-        ones_n = _ones(rn, w_n.shape[1] - self.node_cell.w_ih.shape[1] - hn, pos)
-        ones_nh = _ones(rn, w_nh.shape[1] - 2 * he, pos)
         # per-row weights of the 2-wide embeddings, once per pass
         ew_in, eb_in = bank.rows_of(self.edge_embed.weight), bank.rows_of(self.edge_embed.bias)
         nx_w, nx_b = node.rows_of(self.node_embed_x.weight), node.rows_of(self.node_embed_x.bias)
@@ -284,6 +281,9 @@ class ResponseRNNNet(torch.nn.Module):
                 self.last_state = (final, raw[-1] if raw.shape[0] else head(final[2]))
             return raw, fed_k
 
+        ones_e = _ones(rb, w_e.shape[1] - self.edge_cell.w_ih.shape[1] - he, pos)
+        ones_n = _ones(rn, w_n.shape[1] - self.node_cell.w_ih.shape[1] - hn, pos)
+        ones_nh = _ones(rn, w_nh.shape[1] - 2 * he, pos)
         neg = torch.zeros_like(a_nbr, dtype=pos.dtype).masked_fill(~a_nbr, -1e30)
         a_f = a_nbr.to(pos.dtype)
         full_e = act.all(dim=1).tolist()
