@@ -107,9 +107,10 @@ def rrnn_macs(n: int, steps: int, embed: int = 64, he: int = 128, hn: int = 64) 
 
 def slstm_macs(n: int, steps: int, hidden: int = 128, embed: int = 64, social: int = 64, cells: int = 16) -> float:
     """Multiply-accumulates of the Social-LSTM matmuls: per agent and step the per-cell projection of its hidden
-    state [hidden] x [cells x social], the pooling over n neighbours and the LSTM step [embed + social + hidden] x
-    4 hidden."""
-    return steps * n * (hidden * cells * social + n * cells * social + (embed + social + hidden) * 4 * hidden)
+    state [hidden] x [cells x social] and the LSTM step [embed + social + hidden] x 4 hidden. The pooling itself
+    (a sum of the neighbours' projected vectors) is left out: the torch path runs it as a dense one-hot product
+    (n x cells x social per agent), the fused kernel as a sparse sum (at most n x social)."""
+    return steps * n * (hidden * cells * social + (embed + social + hidden) * 4 * hidden)
 
 
 def floor_note(macs: float, rate: float) -> str:
