@@ -121,3 +121,27 @@ def test_fused_equals_torch_path_on_a_large_graph_with_threads():
         torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
     finally:
         torch.set_num_threads(threads)
+
+
+def _edge_batch(case: str):
+    b = crowd_batch(2, 3, 1 if case == "obs 1" else 5, 1 if case == "pred 1" else 4, seed=1)
+    if case == "one agent, no robot":
+        b = crowd_batch(1, 1, 5, 4, seed=1)
+        b.robot_mask[:] = False
+        b.robot_pos[:] = 0
+    elif case == "an empty window":
+        b.mask[0] = False
+    elif case == "nobody":
+        b.mask[:] = False
+    return b
+
+
+@needs_kernels
+@pytest.mark.parametrize("case", ["one agent, no robot", "an empty window", "nobody", "obs 1", "pred 1"])
+def test_fused_edge_cases_equal_the_torch_path(case):
+    batch = _edge_batch(case)
+    for model in (_model(RRNNVel), _slstm()):
+        fast, slow = _both(model, lambda m: m.predict(batch).params)
+        torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+        fast, slow = _both(model, lambda m: m.sample(batch, 2, seed=1))
+        torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
