@@ -2,8 +2,8 @@
 //
 // At 5 agents a step of these models is about 40 small tensor operations of a few microseconds of call overhead
 // each, several times the arithmetic. Here the per-step pointwise work (LSTM gates, attention, embeddings, the
-// feedback of predictions, the occupancy grid) runs as plain loops over preallocated buffers, and only the matrix
-// products go through ATen (MKL). The maths is exactly the torch path's (trajkit/models/response_rnn.py and
+// feedback of predictions, the occupancy grid) runs as plain loops over preallocated buffers, and the matrix
+// products go straight to MKL's sgemm. The maths is exactly the torch path's (trajkit/models/response_rnn.py and
 // social_lstm.py `run`); tests/test_fused.py checks both against each other to 1e-5. No autograd: inference only.
 
 #include <ATen/ATen.h>
@@ -304,11 +304,10 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
 
 
 // The occupancy-grid cell of offset (dx, dy) in a G x G grid of `scale` = G / extent cells per metre, or -1 outside;
-// the same float operations as trajkit.models.social_lstm.grid_cells (the barrier keeps the product rounded, as
+// the same float operations as trajkit.models.social_lstm.grid_cells (the volatile keeps the product rounded, as
 // torch's separate multiply and add do, so that no fused multiply-add moves a boundary case to another cell).
 inline int64_t grid_cell(float dx, float dy, float scale, float half, int64_t grid) {
-  float tx = dx * scale, ty = dy * scale;
-  asm("" : "+x"(tx), "+x"(ty));
+  volatile float tx = dx * scale, ty = dy * scale;
   const float cx = std::floor(tx + half), cy = std::floor(ty + half);
   if (cx < 0.0f || cy < 0.0f || cx > grid - 1 || cy > grid - 1) return -1;
   return static_cast<int64_t>(cx) * grid + static_cast<int64_t>(cy);
@@ -343,7 +342,6 @@ std::vector<Tensor> slstm_rollout(const std::vector<Tensor>& weights, const std:
   const float *pw = w_[0].data_ptr<float>(), *pwp = w_[1].data_ptr<float>(), *pbp = w_[2].data_ptr<float>(),
               *phw = w_[3].data_ptr<float>(), *phb = w_[4].data_ptr<float>();
   const float scale = static_cast<float>(grid / extent), half = static_cast<float>(grid / 2.0);
-  std::vector<int64_t> cell(n * n);
   float* last = scratch.data_ptr<float>();
 
   // one step from the positions xm [R, 2] (metres) and the rows' activity (null: all active; pairs need both)
