@@ -162,6 +162,15 @@ def draw(params: torch.Tensor, generator: torch.Generator | None, z: torch.Tenso
     return torch.stack([x, y], dim=-1)
 
 
+def roll_noise(shape: tuple[int, ...], sample: bool, generator: torch.Generator | None, like: torch.Tensor
+               ) -> torch.Tensor | None:
+    """Standard normal noise [*shape, 2] for every draw of a sampled roll-out, drawn up front so that the torch path
+    and the fused kernel consume one stream; None when not sampling or nothing is rolled out."""
+    if not sample or not shape[0]:
+        return None
+    return torch.randn((*shape, 2), generator=generator, dtype=like.dtype).to(like.device)
+
+
 def _tiny(x: torch.Tensor, w_rows: torch.Tensor, b_rows: torch.Tensor) -> torch.Tensor:
     """Per-row affine map of a 2-wide input: x [..., R, 2], w_rows [R, 2, O], b_rows [R, O] -> [..., R, O]."""
     return torch.addcmul(torch.addcmul(b_rows, x[..., 0:1], w_rows[:, 0]), x[..., 1:2], w_rows[:, 1])
@@ -256,8 +265,7 @@ class ResponseRNNNet(torch.nn.Module):
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
         m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
-        noise = (torch.randn((n_roll, rn, 2), generator=generator, dtype=pos.dtype).to(pos.device)
-                 if sample and n_roll else None)
+        noise = roll_noise((n_roll, rn), sample, generator, pos)
         last = t0 - 1
 
         def roll_weights() -> torch.Tensor:

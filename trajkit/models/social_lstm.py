@@ -29,6 +29,7 @@ from trajkit.models.response_rnn import (
     draw,
     gaussian_params,
     repeat_batch,
+    roll_noise,
     slice_batch,
     window_chunks,
 )
@@ -109,8 +110,7 @@ class SocialLSTMNet(nn.Module):
         Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
         (metres)."""
         b, n, t0, _ = pos_std.shape
-        noise = (torch.randn((n_roll, b, n, 2), generator=generator, dtype=pos_std.dtype).to(pos_std.device)
-                 if sample and n_roll else None)
+        noise = roll_noise((n_roll, b, n), sample, generator, pos_std)
         if self.fused and fused.applies(pos_std):
             return self._run_fused(pos_std, pos_m, active, extent, n_roll, roll_active, unit, std, mean, outputs_from,
                                    noise)
