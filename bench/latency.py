@@ -90,8 +90,8 @@ def time_calls(fn, n: int = 100, warmup: int = 20) -> tuple[float, float]:
 def _row(label: str, target: float | None, ms: float, p90: float, base_ms: float) -> None:
     """One Markdown row: figures, the target verdict, the ratio to the baseline."""
     verdict = "" if target is None else (" (met)" if ms <= target else f" (missed by {ms - target:.3f} ms)")
-    print(f"| {label} | {ms:.3f} | {p90:.3f} | {'' if target is None else f'{target:.1f}{verdict}'} | "
-          f"{base_ms / ms:.1f}x faster |")
+    ratio = f"{base_ms / ms:.1f}x faster" if ms <= base_ms else f"{ms / base_ms:.1f}x slower"
+    print(f"| {label} | {ms:.3f} | {p90:.3f} | {'' if target is None else f'{target:.1f}{verdict}'} | {ratio} |")
 
 
 def main() -> None:
