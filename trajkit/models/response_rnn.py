@@ -350,8 +350,7 @@ class ResponseRNNNet(torch.nn.Module):
             ew_roll = roll_weights()
             inc = _incidence(plan, rn)  # edge inputs = inc @ [nodes now, robots now, nodes before, robots before]
             out = outs[0][-1] if outs else head(state[2])
-            x_prev = pos[last][plan.node_slot]
-            r_prev = pos[last][plan.robot_slot]
+            x_prev, r_prev = x_nodes[last], pos[last][plan.robot_slot]
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator, noise[r]) if noise is not None else out[:, :2]
                 new = torch.addcmul(x_prev, mu, vscale) if self.incremental else mu
