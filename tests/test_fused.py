@@ -145,3 +145,36 @@ def test_fused_edge_cases_equal_the_torch_path(case):
         torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
         fast, slow = _both(model, lambda m: m.sample(batch, 2, seed=1))
         torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+
+
+@needs_kernels
+def test_fused_lstm_cell_forward_and_backward_equal_autograd():
+    torch.manual_seed(0)
+    gates = (3 * torch.randn(37, 4 * 24)).requires_grad_()
+    c = torch.randn(37, 24, requires_grad=True)
+    fast, slow = grouped.lstm_pointwise(gates, c, 24), grouped.lstm_pointwise(gates, c, 24, use_fused=False)
+    assert fast[0].grad_fn is not None and type(fast[0].grad_fn).__name__ != type(slow[0].grad_fn).__name__
+    for a, b in zip(fast, slow, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+    w_h, w_c = torch.randn(37, 24), torch.randn(37, 24)
+    for use_c in (True, False):  # with and without a gradient flowing into the new cell state
+        grads = [torch.autograd.grad((h * w_h).sum() + ((cn * w_c).sum() if use_c else 0), (gates, c),
+                                     retain_graph=True)
+                 for h, cn in (fast, slow)]
+        for a, b in zip(*grads, strict=True):
+            torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+
+
+@needs_kernels
+def test_training_gradients_equal_with_and_without_the_fused_cell():
+    model = _model(RRNNVel)
+    batch = crowd_batch(3, 5, 6, 4, types=("pedestrian", "biker"), gaps=True, seed=2)
+
+    def grads(m):
+        m.net.zero_grad()
+        m.loss(batch).backward()
+        return [p.grad.clone() for p in m.net.parameters()]
+
+    fast, slow = _both(model, grads)
+    for a, b in zip(fast, slow, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)

@@ -73,5 +73,11 @@ def applies(x: torch.Tensor) -> bool:
             and ops() is not None)
 
 
+def cell_applies(x: torch.Tensor) -> bool:
+    """Whether the fused LSTM cell (with its backward, for training) may run on `x`: CPU, float32, kernels
+    available."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and ops() is not None
+
+
 if __name__ == "__main__":  # `python -m trajkit.models.fused`: build now (make setup)
     print("trajkit fused kernels:", "ready" if ops() is not None else "unavailable (torch path)")

@@ -415,6 +415,70 @@ std::vector<Tensor> slstm_rollout(const std::vector<Tensor>& weights, const std:
   return {raw, fed};
 }
 
+
+// One LSTM cell update with its own backward (training): the four gate activations, the state update and what the
+// backward pass needs in one pass over the rows, instead of a dozen pointwise tensors and a split.
+// forward: gates [R, 4H] (pre-activation, order i, f, o, g), c [R, H] -> h, c_new, act [R, 4H] (activated gates),
+// tanh(c_new) [R, H].
+std::vector<Tensor> lstm_cell_forward(const Tensor& gates_, const Tensor& c_) {
+  at::NoGradGuard no_grad;
+  const Tensor gates = gates_.contiguous(), c = c_.contiguous();
+  const int64_t rows = c.size(0), hid = c.size(1);
+  Tensor act = at::empty_like(gates), h = at::empty_like(c), cn = at::empty_like(c), tc = at::empty_like(c);
+  const float *pg = gates.data_ptr<float>(), *pc = c.data_ptr<float>();
+  float *pa = act.data_ptr<float>(), *ph = h.data_ptr<float>(), *pcn = cn.data_ptr<float>(), *pt = tc.data_ptr<float>();
+  at::parallel_for(0, rows, 64, [&](int64_t lo, int64_t hi) {
+    for (int64_t r = lo; r < hi; ++r) {
+      const float* g = pg + r * 4 * hid;
+      float* a = pa + r * 4 * hid;
+#pragma omp simd
+      for (int64_t k = 0; k < hid; ++k) {
+        const float i = sigmoid(g[k]), f = sigmoid(g[hid + k]), o = sigmoid(g[2 * hid + k]), gg = tanh_(g[3 * hid + k]);
+        const float c1 = f * pc[r * hid + k] + i * gg, t = tanh_(c1);
+        a[k] = i;
+        a[hid + k] = f;
+        a[2 * hid + k] = o;
+        a[3 * hid + k] = gg;
+        pcn[r * hid + k] = c1;
+        pt[r * hid + k] = t;
+        ph[r * hid + k] = o * t;
+      }
+    }
+  });
+  return {h, cn, act, tc};
+}
+
+// backward: the gradients of h and c_new [R, H], and what forward saved -> gradients of gates [R, 4H] and c [R, H].
+std::vector<Tensor> lstm_cell_backward(const Tensor& grad_h_, const Tensor& grad_c_, const Tensor& act_,
+                                       const Tensor& c_, const Tensor& tc_) {
+  at::NoGradGuard no_grad;
+  const Tensor gh = grad_h_.contiguous(), gc = grad_c_.contiguous(), act = act_.contiguous(), c = c_.contiguous(),
+               tc = tc_.contiguous();
+  const int64_t rows = c.size(0), hid = c.size(1);
+  Tensor dg = at::empty_like(act), dc = at::empty_like(c);
+  const float *pgh = gh.data_ptr<float>(), *pgc = gc.data_ptr<float>(), *pa = act.data_ptr<float>(),
+              *pc = c.data_ptr<float>(), *pt = tc.data_ptr<float>();
+  float *pdg = dg.data_ptr<float>(), *pdc = dc.data_ptr<float>();
+  at::parallel_for(0, rows, 64, [&](int64_t lo, int64_t hi) {
+    for (int64_t r = lo; r < hi; ++r) {
+      const float* a = pa + r * 4 * hid;
+      float* d = pdg + r * 4 * hid;
+#pragma omp simd
+      for (int64_t k = 0; k < hid; ++k) {
+        const int64_t q = r * hid + k;
+        const float i = a[k], f = a[hid + k], o = a[2 * hid + k], gg = a[3 * hid + k], t = pt[q];
+        const float dcn = pgc[q] + pgh[q] * o * (1.0f - t * t);
+        d[k] = dcn * gg * i * (1.0f - i);
+        d[hid + k] = dcn * pc[q] * f * (1.0f - f);
+        d[2 * hid + k] = pgh[q] * t * o * (1.0f - o);
+        d[3 * hid + k] = dcn * i * (1.0f - gg * gg);
+        pdc[q] = dcn * f;
+      }
+    }
+  });
+  return {dg, dc};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(trajkit, m) {
@@ -426,4 +490,7 @@ TORCH_LIBRARY(trajkit, m) {
       "slstm_rollout(Tensor[] weights, Tensor[] given, Tensor[] roll, int n_agents, int grid, float extent, "
       "int outputs_from, int n_roll) -> Tensor[]",
       &slstm_rollout);
+  m.def("lstm_cell_forward(Tensor gates, Tensor c) -> Tensor[]", &lstm_cell_forward);
+  m.def("lstm_cell_backward(Tensor grad_h, Tensor grad_c, Tensor act, Tensor c, Tensor tanh_c) -> Tensor[]",
+        &lstm_cell_backward);
 }

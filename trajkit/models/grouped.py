@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 
+from trajkit.models import fused
+
 HAS_GROUPED_MM = hasattr(torch, "_grouped_mm")
 
 
@@ -116,11 +118,34 @@ class GroupedLSTMCell(torch.nn.Module):
         return lstm_pointwise(gi + grouped_matmul(h, self.w_hh, groups, impl), c, self.hidden)
 
 
-def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int, inplace: bool = False
+class FusedLSTMCell(torch.autograd.Function):
+    """The LSTM state update as one C++ kernel forward and one backward (trajkit.models.fused): replaces about a
+    dozen pointwise tensors and a split (whose backward concatenates four gradient blocks) per cell and step."""
+
+    @staticmethod
+    def forward(ctx: Any, gates: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h, c_new, act, tanh_c = fused.ops().lstm_cell_forward(gates, c)
+        ctx.save_for_backward(act, c, tanh_c)
+        return h, c_new
+
+    @staticmethod
+    def backward(ctx: Any, grad_h: torch.Tensor | None, grad_c: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        act, c, tanh_c = ctx.saved_tensors
+        grad_h = torch.zeros_like(c) if grad_h is None else grad_h
+        grad_c = torch.zeros_like(c) if grad_c is None else grad_c
+        d_gates, d_c = fused.ops().lstm_cell_backward(grad_h, grad_c, act, c, tanh_c)
+        return d_gates, d_c
+
+
+def lstm_pointwise(gates: torch.Tensor, c: torch.Tensor, hidden: int, inplace: bool = False, use_fused: bool = True
                    ) -> tuple[torch.Tensor, torch.Tensor]:
     """LSTM state update from the pre-activation gates [R, 4H] (order i, f, o, g). `inplace` (no autograd) reuses
-    the gates' memory; with autograd the gates are split once (slicing would zero-fill a full-size gradient per
-    slice in the backward pass)."""
+    the gates' memory. With autograd on the CPU in float32 (and `use_fused`) it is one fused kernel with its own
+    backward (FusedLSTMCell, same numbers to float rounding); otherwise the gates are split once (slicing would
+    zero-fill a full-size gradient per slice in the backward pass)."""
+    if not inplace and use_fused and fused.cell_applies(gates):
+        return FusedLSTMCell.apply(gates, c)
     if inplace:
         sig = gates[:, : 3 * hidden].sigmoid_()
         g = gates[:, 3 * hidden :].tanh_()

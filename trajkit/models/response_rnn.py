@@ -303,7 +303,8 @@ class ResponseRNNNet(torch.nn.Module):
 
         def step(emb_e: torch.Tensor, t: int, emb_x: torch.Tensor, state: list[torch.Tensor]) -> None:
             h_e, c_e, h_n, c_n = state
-            h1, c1 = lstm_pointwise(bank.mm(torch.cat([emb_e, h_e, ones_e], dim=1), w_e), c_e, he, inplace)
+            h1, c1 = lstm_pointwise(bank.mm(torch.cat([emb_e, h_e, ones_e], dim=1), w_e), c_e, he, inplace,
+                                    self.fused)
             if full_e[t]:
                 h_e, c_e = h1, c1
             else:
@@ -319,7 +320,8 @@ class ResponseRNNNet(torch.nn.Module):
                 w = w * a_f[t]
             attended = torch.bmm(w[:, None], vals).squeeze(1)
             emb_h = torch.relu(node.mm(torch.cat([h_t, attended, ones_nh], dim=1), w_nh))
-            h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n, ones_n], dim=1), w_n), c_n, hn, inplace)
+            h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n, ones_n], dim=1), w_n), c_n, hn, inplace,
+                                    self.fused)
             if full_n[t]:
                 h_n, c_n = h2, c2
             else:
