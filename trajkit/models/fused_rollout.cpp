@@ -42,14 +42,25 @@ inline float exp_(float x) {
 inline float sigmoid(float x) { return 1.0f / (1.0f + exp_(-x)); }
 inline float tanh_(float x) { return 2.0f * sigmoid(2.0f * x) - 1.0f; }
 
-// LSTM update of one row from its pre-activation gates g [4H] (order i, f, o, g): c and h in place.
+// The LSTM cell at unit k of a row: activated gates (order i, f, o, g) from the pre-activation gates g [4H], the
+// new cell state from the old one c, and tanh of the new state (h = o * t).
+struct Cell {
+  float i, f, o, g, c, t;
+};
+inline Cell lstm_cell(const float* g, float c, int64_t hid, int64_t k) {
+  Cell u{sigmoid(g[k]), sigmoid(g[hid + k]), sigmoid(g[2 * hid + k]), tanh_(g[3 * hid + k]), 0.0f, 0.0f};
+  u.c = u.f * c + u.i * u.g;
+  u.t = tanh_(u.c);
+  return u;
+}
+
+// LSTM update of one row from its pre-activation gates g [4H]: c and h in place.
 inline void lstm_row(const float* g, float* c, float* h, int64_t hid) {
 #pragma omp simd
   for (int64_t k = 0; k < hid; ++k) {
-    const float i = sigmoid(g[k]), f = sigmoid(g[hid + k]), o = sigmoid(g[2 * hid + k]), gg = tanh_(g[3 * hid + k]);
-    const float cn = f * c[k] + i * gg;
-    c[k] = cn;
-    h[k] = o * tanh_(cn);
+    const Cell u = lstm_cell(g, c[k], hid, k);
+    c[k] = u.c;
+    h[k] = u.o * u.t;
   }
 }
 
@@ -433,15 +444,14 @@ std::vector<Tensor> lstm_cell_forward(const Tensor& gates_, const Tensor& c_) {
       float* a = pa + r * 4 * hid;
 #pragma omp simd
       for (int64_t k = 0; k < hid; ++k) {
-        const float i = sigmoid(g[k]), f = sigmoid(g[hid + k]), o = sigmoid(g[2 * hid + k]), gg = tanh_(g[3 * hid + k]);
-        const float c1 = f * pc[r * hid + k] + i * gg, t = tanh_(c1);
-        a[k] = i;
-        a[hid + k] = f;
-        a[2 * hid + k] = o;
-        a[3 * hid + k] = gg;
-        pcn[r * hid + k] = c1;
-        pt[r * hid + k] = t;
-        ph[r * hid + k] = o * t;
+        const Cell u = lstm_cell(g, pc[r * hid + k], hid, k);
+        a[k] = u.i;
+        a[hid + k] = u.f;
+        a[2 * hid + k] = u.o;
+        a[3 * hid + k] = u.g;
+        pcn[r * hid + k] = u.c;
+        pt[r * hid + k] = u.t;
+        ph[r * hid + k] = u.o * u.t;
       }
     }
   });
