@@ -1,9 +1,11 @@
-"""The fused inference kernels (fused_rollout.cpp): ResponseRNN's and Social-LSTM's whole roll-out in one C++ call.
+"""The fused C++ kernels (fused_rollout.cpp): ResponseRNN's and Social-LSTM's whole roll-out in one call, and an
+LSTM cell with its own backward for training.
 
 Built on first use with torch's C++ extension loader (g++ and ninja; cached under TORCH_EXTENSIONS_DIR, by default
-~/.cache/torch_extensions, rebuilt when the source changes); `make setup` builds it once. Used for predictions on the
-CPU in float32 without autograd; training, other devices, and machines where the build fails use the torch path,
-which computes the same numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off.
+~/.cache/torch_extensions, rebuilt when the source changes); `make setup` builds them once. The roll-outs serve
+predictions on the CPU in float32 without autograd (`applies`), the cell ResponseRNN's training on the CPU
+(`cell_applies`); other devices, and machines where the build fails, use the torch path, which computes the same
+numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off.
 """
 
 from __future__ import annotations
@@ -67,16 +69,15 @@ def ops() -> Any | None:
     return _state["ops"]
 
 
-def applies(x: torch.Tensor) -> bool:
-    """Whether a computation on `x` may use the fused kernels: CPU, float32, autograd off, kernels available."""
-    return (x.device.type == "cpu" and x.dtype == torch.float32 and not torch.is_grad_enabled()
-            and ops() is not None)
-
-
 def cell_applies(x: torch.Tensor) -> bool:
-    """Whether the fused LSTM cell (with its backward, for training) may run on `x`: CPU, float32, kernels
+    """Whether the fused LSTM cell (it has a backward, so autograd may be on) may run on `x`: CPU, float32, kernels
     available."""
     return x.device.type == "cpu" and x.dtype == torch.float32 and ops() is not None
+
+
+def applies(x: torch.Tensor) -> bool:
+    """Whether a fused roll-out (no backward) may run on `x`: as `cell_applies`, with autograd off."""
+    return not torch.is_grad_enabled() and cell_applies(x)
 
 
 if __name__ == "__main__":  # `python -m trajkit.models.fused`: build now (make setup)

@@ -64,12 +64,19 @@ inline void lstm_row(const float* g, float* c, float* h, int64_t hid) {
   }
 }
 
+// f(r) for every row r in [0, rows): the rows are shared out between threads, in blocks of at least `grain`.
+template <typename F>
+inline void each_row(int64_t rows, int64_t grain, const F& f) {
+  at::parallel_for(0, rows, grain, [&](int64_t lo, int64_t hi) {
+    for (int64_t r = lo; r < hi; ++r) f(r);
+  });
+}
+
 // LSTM update of rows [0, R): gates [R, 4H]; state c [R, H] and h (row stride ldh); rows with active[r] == false
 // keep their state (active may be null: all rows).
 void lstm_rows(const float* gates, float* c, float* h, int64_t ldh, int64_t rows, int64_t hid, const bool* active) {
-  at::parallel_for(0, rows, 64, [&](int64_t a, int64_t b) {
-    for (int64_t r = a; r < b; ++r)
-      if (active == nullptr || active[r]) lstm_row(gates + r * 4 * hid, c + r * hid, h + r * ldh, hid);
+  each_row(rows, 64, [&](int64_t r) {
+    if (active == nullptr || active[r]) lstm_row(gates + r * 4 * hid, c + r * hid, h + r * ldh, hid);
   });
 }
 
@@ -260,11 +267,9 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
     const Tensor ew = plan[5].contiguous();
     const float *pe = e_in.data_ptr<float>(), *px = x_in.data_ptr<float>(), *pew = ew.data_ptr<float>();
     for (int64_t t = 0; t < t0; ++t) {
-      at::parallel_for(0, rb, 256, [&](int64_t lo, int64_t hi) {
-        for (int64_t q = lo; q < hi; ++q) {
-          const float* z = pe + (t * rb + q) * 2;
-          relu_affine2(peb + q * e, pew + q * 2 * e, z[0], z[1], pxe + q * ie, e);
-        }
+      each_row(rb, 256, [&](int64_t q) {
+        const float* z = pe + (t * rb + q) * 2;
+        relu_affine2(peb + q * e, pew + q * 2 * e, z[0], z[1], pxe + q * ie, e);
       });
       for (int64_t v = 0; v < rn; ++v) {
         const float* z = px + (t * rn + v) * 2;
@@ -299,12 +304,10 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
         relu_affine2(pnb + v * e, pnw + v * 2 * e, nw[0], nw[1], pxn + v * in_, e);
       }
       std::copy_n(pr + r * nb * 2, 2 * nb, z.data() + 2 * rn);
-      at::parallel_for(0, rb, 256, [&](int64_t lo, int64_t hi) {
-        for (int64_t q = lo; q < hi; ++q) {
-          const float* zp = z.data() + 2 * pp[q];
-          const float* zm = z.data() + 2 * pm[q];
-          relu_affine2(peb + q * e, pew + q * 2 * e, zp[0] - zm[0], zp[1] - zm[1], pxe + q * ie, e);
-        }
+      each_row(rb, 256, [&](int64_t q) {
+        const float* zp = z.data() + 2 * pp[q];
+        const float* zm = z.data() + 2 * pm[q];
+        relu_affine2(peb + q * e, pew + q * 2 * e, zp[0] - zm[0], zp[1] - zm[1], pxe + q * ie, e);
       });
       step(t0 - 1, raw[k_out++]);
       std::copy_n(z.data(), 2 * width, z.data() + 2 * width);  // now -> before
@@ -396,16 +399,14 @@ std::vector<Tensor> slstm_rollout(const std::vector<Tensor>& weights, const std:
       const float* z = ppos + (t * rows + r) * 2;
       relu_affine2(pe_b, pe_w, z[0], z[1], px + r * k, e);
     }
-    bool all = true;
-    for (int64_t r = 0; r < rows; ++r) all = all && pa[t * rows + r];
+    const bool all = std::all_of(pa + t * rows, pa + (t + 1) * rows, [](bool a) { return a; });
     float* out = t >= outputs_from ? raw[k_out++].data_ptr<float>() : scratch.data_ptr<float>();
     step(ppm + t * rows * 2, all ? nullptr : pa + t * rows, out);
   }
   if (n_roll > 0) {
     const Tensor ra = roll[0].contiguous(), unit = roll[1].contiguous(), noise = roll[2].contiguous();
     const bool* pra = ra.data_ptr<bool>();
-    bool all = true;
-    for (int64_t r = 0; r < rows; ++r) all = all && pra[r];
+    const bool all = std::all_of(pra, pra + rows, [](bool a) { return a; });
     const float *pu = unit.data_ptr<float>(), *pmw = w_[7].data_ptr<float>(), *pmb = w_[8].data_ptr<float>();
     const bool sample = noise.numel() > 0;
     std::vector<float> xm(ppm + (t0 - 1) * rows * 2, ppm + t0 * rows * 2);
@@ -438,21 +439,19 @@ std::vector<Tensor> lstm_cell_forward(const Tensor& gates_, const Tensor& c_) {
   Tensor act = at::empty_like(gates), h = at::empty_like(c), cn = at::empty_like(c), tc = at::empty_like(c);
   const float *pg = gates.data_ptr<float>(), *pc = c.data_ptr<float>();
   float *pa = act.data_ptr<float>(), *ph = h.data_ptr<float>(), *pcn = cn.data_ptr<float>(), *pt = tc.data_ptr<float>();
-  at::parallel_for(0, rows, 64, [&](int64_t lo, int64_t hi) {
-    for (int64_t r = lo; r < hi; ++r) {
-      const float* g = pg + r * 4 * hid;
-      float* a = pa + r * 4 * hid;
+  each_row(rows, 64, [&](int64_t r) {
+    const float* g = pg + r * 4 * hid;
+    float* a = pa + r * 4 * hid;
 #pragma omp simd
-      for (int64_t k = 0; k < hid; ++k) {
-        const Cell u = lstm_cell(g, pc[r * hid + k], hid, k);
-        a[k] = u.i;
-        a[hid + k] = u.f;
-        a[2 * hid + k] = u.o;
-        a[3 * hid + k] = u.g;
-        pcn[r * hid + k] = u.c;
-        pt[r * hid + k] = u.t;
-        ph[r * hid + k] = u.o * u.t;
-      }
+    for (int64_t k = 0; k < hid; ++k) {
+      const Cell u = lstm_cell(g, pc[r * hid + k], hid, k);
+      a[k] = u.i;
+      a[hid + k] = u.f;
+      a[2 * hid + k] = u.o;
+      a[3 * hid + k] = u.g;
+      pcn[r * hid + k] = u.c;
+      pt[r * hid + k] = u.t;
+      ph[r * hid + k] = u.o * u.t;
     }
   });
   return {h, cn, act, tc};
@@ -469,21 +468,19 @@ std::vector<Tensor> lstm_cell_backward(const Tensor& grad_h_, const Tensor& grad
   const float *pgh = gh.data_ptr<float>(), *pgc = gc.data_ptr<float>(), *pa = act.data_ptr<float>(),
               *pc = c.data_ptr<float>(), *pt = tc.data_ptr<float>();
   float *pdg = dg.data_ptr<float>(), *pdc = dc.data_ptr<float>();
-  at::parallel_for(0, rows, 64, [&](int64_t lo, int64_t hi) {
-    for (int64_t r = lo; r < hi; ++r) {
-      const float* a = pa + r * 4 * hid;
-      float* d = pdg + r * 4 * hid;
+  each_row(rows, 64, [&](int64_t r) {
+    const float* a = pa + r * 4 * hid;
+    float* d = pdg + r * 4 * hid;
 #pragma omp simd
-      for (int64_t k = 0; k < hid; ++k) {
-        const int64_t q = r * hid + k;
-        const float i = a[k], f = a[hid + k], o = a[2 * hid + k], gg = a[3 * hid + k], t = pt[q];
-        const float dcn = pgc[q] + pgh[q] * o * (1.0f - t * t);
-        d[k] = dcn * gg * i * (1.0f - i);
-        d[hid + k] = dcn * pc[q] * f * (1.0f - f);
-        d[2 * hid + k] = pgh[q] * t * o * (1.0f - o);
-        d[3 * hid + k] = dcn * i * (1.0f - gg * gg);
-        pdc[q] = dcn * f;
-      }
+    for (int64_t k = 0; k < hid; ++k) {
+      const int64_t q = r * hid + k;
+      const float i = a[k], f = a[hid + k], o = a[2 * hid + k], gg = a[3 * hid + k], t = pt[q];
+      const float dcn = pgc[q] + pgh[q] * o * (1.0f - t * t);
+      d[k] = dcn * gg * i * (1.0f - i);
+      d[hid + k] = dcn * pc[q] * f * (1.0f - f);
+      d[2 * hid + k] = pgh[q] * t * o * (1.0f - o);
+      d[3 * hid + k] = dcn * i * (1.0f - gg * gg);
+      pdc[q] = dcn * f;
     }
   });
   return {dg, dc};

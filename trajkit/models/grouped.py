@@ -59,8 +59,9 @@ def inference_cached(module: torch.nn.Module, key: Any, build: Callable[[], Any]
     version counter or storage moved). For weights rearranged once per forward pass (stacked, selected, folded)."""
     if torch.is_grad_enabled():
         return build()
+    params = list(module.parameters())
     try:
-        full = (key, tuple(p._version for p in module.parameters()), tuple(p.data_ptr() for p in module.parameters()))
+        full = (key, tuple(p._version for p in params), tuple(p.data_ptr() for p in params))
     except RuntimeError:  # parameters created under inference_mode have no version counter
         return build()
     cache = module.__dict__.setdefault("_inference_cache", {})
@@ -68,6 +69,21 @@ def inference_cached(module: torch.nn.Module, key: Any, build: Callable[[], Any]
         cache.clear()  # one entry: the latest graph's
         cache[full] = build()
     return cache[full]
+
+
+def with_bias_row(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Weights [G, I, O] and biases [G, O] -> [G, I + 1 + pad, O]: the bias as an extra input row, zero rows up to
+    a multiple of 4 (so that rows stay 16-byte aligned for torch._grouped_mm). Inputs that carry `bias_columns`
+    then need one matmul and no separate bias pass (the torch path and the fused kernels)."""
+    pad = (-(w.shape[1] + 1)) % 4
+    return torch.cat([w, b[:, None], w.new_zeros(w.shape[0], pad, w.shape[2])], dim=1)
+
+
+def bias_columns(rows: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    """The input columns that meet `with_bias_row`'s extra rows: [rows, width], ones in the first column."""
+    t = like.new_zeros(rows, width)
+    t[:, 0] = 1.0
+    return t
 
 
 def uniform_(t: torch.Tensor, fan_in: int) -> torch.Tensor:

@@ -36,9 +36,11 @@ from trajkit.models.grouped import (
     GroupedLinear,
     GroupedLSTMCell,
     Layout,
+    bias_columns,
     inference_cached,
     lstm_pointwise,
     uniform_,
+    with_bias_row,
 )
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
 from trajkit.schema import AGENT_TYPES
@@ -209,9 +211,9 @@ class ResponseRNNNet(torch.nn.Module):
         (its version counter moved), so repeated predictions do not copy weights again."""
         ec, nc = self.edge_cell, self.node_cell
         return inference_cached(self, (bank.key(), node.key()), lambda: (
-            bank.select(_augment(torch.cat([ec.w_ih, ec.w_hh], dim=1), ec.bias)),
-            node.select(_augment(torch.cat([nc.w_ih, nc.w_hh], dim=1), nc.bias)),
-            node.select(_augment(self.node_embed_h.weight, self.node_embed_h.bias)),
+            bank.select(with_bias_row(torch.cat([ec.w_ih, ec.w_hh], dim=1), ec.bias)),
+            node.select(with_bias_row(torch.cat([nc.w_ih, nc.w_hh], dim=1), nc.bias)),
+            node.select(with_bias_row(self.node_embed_h.weight, self.node_embed_h.bias)),
             node.select(self.head.weight),
             (self.att_temporal @ self.att_spatial.T) * (1.0 / math.sqrt(self.att_dim))))
 
@@ -289,9 +291,9 @@ class ResponseRNNNet(torch.nn.Module):
                 self.last_state = (final, raw[-1] if raw.shape[0] else head(final[2]))
             return raw, fed_k
 
-        ones_e = _ones(rb, w_e.shape[1] - self.edge_cell.w_ih.shape[1] - he, pos)
-        ones_n = _ones(rn, w_n.shape[1] - self.node_cell.w_ih.shape[1] - hn, pos)
-        ones_nh = _ones(rn, w_nh.shape[1] - 2 * he, pos)
+        ones_e = bias_columns(rb, w_e.shape[1] - self.edge_cell.w_ih.shape[1] - he, pos)
+        ones_n = bias_columns(rn, w_n.shape[1] - self.node_cell.w_ih.shape[1] - hn, pos)
+        ones_nh = bias_columns(rn, w_nh.shape[1] - 2 * he, pos)
         neg = torch.zeros_like(a_nbr, dtype=pos.dtype).masked_fill(~a_nbr, -1e30)
         a_f = a_nbr.to(pos.dtype)
         full_e = act.all(dim=1).tolist()
@@ -400,20 +402,6 @@ def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.
     inc[rows[real_e], plus[real_e]] += 1.0
     inc[rows[real_e], minus[real_e]] -= 1.0
     return inc
-
-
-def _augment(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Weights [G, I, O] and biases [G, O] -> [G, I + 1 + pad, O]: the bias as an extra input row, zero rows up to
-    a multiple of 4 (so that rows stay 16-byte aligned for torch._grouped_mm)."""
-    pad = (-(w.shape[1] + 1)) % 4
-    return torch.cat([w, b[:, None], w.new_zeros(w.shape[0], pad, w.shape[2])], dim=1)
-
-
-def _ones(rows: int, width: int, like: torch.Tensor) -> torch.Tensor:
-    """The input columns that meet `_augment`'s extra rows: [rows, width], ones in the first column."""
-    t = like.new_zeros(rows, width)
-    t[:, 0] = 1.0
-    return t
 
 
 # --- glue between Batch objects and the network --------------------------------------------------------------

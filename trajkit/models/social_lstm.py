@@ -22,7 +22,7 @@ from trajkit import zoo
 from trajkit.batch import Batch, Prediction
 from trajkit.models import fused
 from trajkit.models.base import TorchTrajectoryModel
-from trajkit.models.grouped import inference_cached
+from trajkit.models.grouped import inference_cached, with_bias_row
 from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
 from trajkit.models.response_rnn import (
     default_params,
@@ -85,11 +85,17 @@ class SocialLSTMNet(nn.Module):
         def build() -> list[torch.Tensor]:
             cell, h = self.cell, self.hidden
             order = torch.cat([torch.arange(0, 2 * h), torch.arange(3 * h, 4 * h), torch.arange(2 * h, 3 * h)])
-            w = torch.cat([cell.weight_ih.T, cell.weight_hh.T, (cell.bias_ih + cell.bias_hh)[None]], dim=0)
-            w = torch.cat([w, w.new_zeros((-w.shape[0]) % 4, w.shape[1])])[:, order.to(w.device)]
+            w = with_bias_row(torch.cat([cell.weight_ih.T, cell.weight_hh.T])[None],
+                              (cell.bias_ih + cell.bias_hh)[None])[0][:, order.to(cell.weight_ih.device)]
             return [w.contiguous(), self.pool_weight().contiguous(), self.social.bias, self.head.weight.T.contiguous(),
                     self.head.bias, self.embed.weight.T.contiguous(), self.embed.bias]
         return inference_cached(self, "fused", build)
+
+    def embed_metres(self, mean: torch.Tensor, std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The position embedding applied to metres instead of standardised positions: (W / std, b - W (mean / std)),
+        so that the roll-out feeds back metres without re-standardising every step."""
+        w_m = self.embed.weight / std
+        return w_m, self.embed.bias - w_m @ mean
 
     def pool(self, onehot: torch.Tensor, h: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """Social tensor of every agent, embedded: onehot [B, N, N, C], h [B, N, H] -> [B, N, social_embed].
@@ -142,9 +148,7 @@ class SocialLSTMNet(nn.Module):
             out = outs[0][:, :, -1] if outs else self.head(h).view(b, n, 5)
             persist = None if bool(roll_active.all()) else roll_active
             pairs = pair_mask(roll_active)
-            # the embedding of the standardised position, applied to metres: W / std, b - W (mean / std)
-            w_m = self.embed.weight / std
-            b_m = self.embed.bias - w_m @ mean
+            w_m, b_m = self.embed_metres(mean, std)
             for r in range(n_roll):
                 mu = draw(gaussian_params(out), generator, noise[r]) if noise is not None else out[..., :2]
                 x_m = torch.addcmul(x_m, mu, unit)  # metres
@@ -167,8 +171,8 @@ class SocialLSTMNet(nn.Module):
         roll = []
         if n_roll:
             assert roll_active is not None and unit is not None and std is not None and mean is not None
-            w_m = self.embed.weight / std  # the embedding applied to metres, as in `run`
-            weights = [*weights, w_m.T.contiguous(), self.embed.bias - w_m @ mean]
+            w_m, b_m = self.embed_metres(mean, std)
+            weights = [*weights, w_m.T.contiguous(), b_m]
             roll = [roll_active.reshape(b * n), unit,
                     pos_std.new_zeros(0) if noise is None else noise.reshape(n_roll, b * n, 2)]
 
