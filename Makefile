@@ -19,7 +19,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e '.[dev]'
-	$(BIN)/python -m trajkit.models.fused  # build the fused C++ roll-outs now (g++; the torch path if it fails)
+	$(BIN)/python -m trajkit.models.kernels.fused  # build the fused C++ roll-outs now (g++; the torch path if it fails)
 	touch $@
 
 setup: $(BIN)/.installed

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import open3d  # noqa: F401  (imported up front so its import time is not charged to the open3d variant)
 
-from trajkit.arath import STAGE_NAMES, fuse_bag, load_spec, write_outputs
-from trajkit.simulate import HerdConfig, simulate_herd
+from trajkit.robot.fusion import STAGE_NAMES, fuse_bag, load_spec, write_outputs
+from trajkit.sim.herd import HerdConfig, simulate_herd
 
 LIDAR_HZ = 10.0
 

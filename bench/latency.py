@@ -22,11 +22,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from trajkit import zoo
-from trajkit.batch import Batch
-from trajkit.schema import read_tables
-from trajkit.training import TrainConfig
-from trajkit.windows import HORIZONS, build_windows, spec_for_horizon, split_windows
+from trajkit.models import registry
+from trajkit.models.training import TrainConfig
+from trajkit.table.batch import Batch
+from trajkit.table.schema import read_tables
+from trajkit.table.windows import HORIZONS, build_windows, spec_for_horizon, split_windows
 
 TARGETS_MS = {"red": 1.0, "ctrv": 0.2}
 QUOTED_TRAJNETPP_MS = 6.2
@@ -110,21 +110,21 @@ def main() -> None:
     base = VanillaLSTM().eval()
     obs = batch.pos[0, :, :32]
     base_ms, base_p90 = time_calls(lambda: base(obs, 20), args.calls)
-    names = zoo.names() if args.models == "all" else args.models.split(",")
+    names = registry.names() if args.models == "all" else args.models.split(",")
     print("| model | median ms | p90 ms | target ms | vs Trajnet++-style LSTM (measured here) |")
     print("|---|---:|---:|---:|---:|")
     for name in names:
-        model = zoo.get(name)()
+        model = registry.get(name)()
         try:
             ms, p90 = time_calls(lambda m=model: m.predict(batch), args.calls)
         except Exception as e:  # a model that cannot predict untrained is reported, not hidden
             print(f"| {name} | failed: {type(e).__name__}: {e} | | | |")
             continue
-        _row(zoo.get(name).display_name, TARGETS_MS.get(name), ms, p90, base_ms)
+        _row(registry.get(name).display_name, TARGETS_MS.get(name), ms, p90, base_ms)
         if hasattr(model, "optimise_inference"):
             model.optimise_inference()
             ms, p90 = time_calls(lambda m=model: m.predict(batch), args.calls)
-            _row(f"{zoo.get(name).display_name} (optimise_inference)", TARGETS_MS.get(name), ms, p90, base_ms)
+            _row(f"{registry.get(name).display_name} (optimise_inference)", TARGETS_MS.get(name), ms, p90, base_ms)
     print(f"| Trajnet++-style vanilla LSTM (baseline) | {base_ms:.3f} | {base_p90:.3f} | | 1.0x |")
     print(f"\n(the issue quotes {QUOTED_TRAJNETPP_MS} ms for the original Trajnet++ vanilla LSTM on this CPU; "
           "not measured here)")
@@ -148,7 +148,7 @@ def main() -> None:
               f"slowest {per_scene[-1][0] * 1e3:.1f} ms ({per_scene[-1][1]}, {per_scene[-1][2]} rows)")
         ws = build_windows(tables, spec_for_horizon(8))
         sp = split_windows(ws)
-        red = zoo.get("red")()
+        red = registry.get("red")()
         n = min(len(sp.train), 4096)
         hist = red.fit(sp.train, sp.val, TrainConfig(epochs=1, max_train_windows=n, max_val_windows=64))
         h = hist[0]

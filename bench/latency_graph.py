@@ -21,10 +21,10 @@ from collections.abc import Callable
 
 import torch
 
-from trajkit import zoo
-from trajkit.batch import Batch
+from trajkit.models import registry
 from trajkit.models.response_rnn import repeat_batch
-from trajkit.scenes import crowd_batch
+from trajkit.sim.scenes import crowd_batch
+from trajkit.table.batch import Batch
 
 OBS, PRED = 20, 20
 TYPES = ["pedestrian", "biker", "car"]  # + the robot: 4 types, 16 ordered type pairs
@@ -68,7 +68,7 @@ def model(name: str, **config: object):
     """An untrained full-size model of the zoo with `config` overrides."""
     torch.manual_seed(0)
     cfg = {"types": TYPES} if name.startswith("rrnn") else {}
-    return zoo.get(name)({**cfg, **config})
+    return registry.get(name)({**cfg, **config})
 
 
 def candidate_paths(batch: Batch, k: int) -> torch.Tensor:
@@ -155,9 +155,9 @@ def latency(args: argparse.Namespace) -> None:
         mr = model("rrnn_vel", radius=r)
         ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
         print(line(f"ResponseRNN 50 agents 20 steps (radius {r:g} m, mixed types)", ms, srnn50), flush=True)
-    if "slstm" in zoo.names():
+    if "slstm" in registry.names():
         for label, fused in (("torch", False), ("fused", True)):
-            s = zoo.get("slstm")({"fused": fused})
+            s = registry.get("slstm")({"fused": fused})
             for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
                 b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
                 ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)
@@ -169,7 +169,7 @@ def latency(args: argparse.Namespace) -> None:
 
 def throughput(args: argparse.Namespace) -> None:
     """Training throughput: windows/s of loss + backward + Adam step on batches of 64 windows."""
-    names = ["rrnn_vel"] + (["slstm"] if "slstm" in zoo.names() else [])
+    names = ["rrnn_vel"] + (["slstm"] if "slstm" in registry.names() else [])
     for name in names:
         for obs, pred in ((12, 8), (20, 20)):
             m = model(name)
@@ -205,7 +205,7 @@ def main() -> None:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU, load average {load:.2f} "
           f"on {os.cpu_count()} cores", flush=True)
-    from trajkit.models import fused
+    from trajkit.models.kernels import fused
 
     print("fused kernels:", "built" if fused.ops() is not None else "unavailable: the 'fused' rows run the torch path",
           flush=True)

@@ -1,7 +1,7 @@
 """Benchmark: the whole SDD pipeline against a plain pandas parse-and-scale baseline on the same files.
 
 Baseline: pandas.read_csv(sep=" ") + box centre x metres-per-pixel, nothing else. Pipeline: parse -> world ->
-type filter -> 15 Hz -> folds -> standardise -> validated zstd Parquet (trajkit.pipeline.run_pipeline).
+type filter -> 15 Hz -> folds -> standardise -> validated zstd Parquet (trajkit.datasets.pipeline.run_pipeline).
 Prints rows/s of both and the ratio of times (target: pipeline <= 1.5x baseline). Not a timed test.
 
     python bench/sdd_pipeline.py [--sdd-root DIR] [--repeat 3]
@@ -18,12 +18,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from trajkit.geometry import from_landmark_distances, read_landmark_table
-from trajkit.pipeline import discover_sdd_videos, run_pipeline
-from trajkit.readers import SDD_COLUMNS, sdd_video_path
-from trajkit.settings import data_root
+from trajkit.core import resources
+from trajkit.core.settings import data_root
+from trajkit.datasets.geometry import from_landmark_distances, read_landmark_table
+from trajkit.datasets.pipeline import discover_sdd_videos, run_pipeline
+from trajkit.datasets.sdd import SDD_COLUMNS, sdd_video_path
 
-SPEC = Path(__file__).resolve().parent.parent / "pipelines" / "sdd.toml"
+SPEC = resources.packaged("pipelines", "sdd")
 
 
 def baseline(paths: dict[str, Path], scales: dict[str, float]) -> int:

@@ -6,8 +6,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from trajkit.bags import BagReader, BagWriter
-from trajkit.simulate import HerdConfig, simulate_herd
+from trajkit.robot.bags import BagReader, BagWriter
+from trajkit.sim.herd import HerdConfig, simulate_herd
 
 SMALL = dict(n_cows=8, duration_s=5.0, seed=3, herd_radius_m=16.0,
              waypoints=[(-10.0, -3.0), (-2.0, 0.0), (6.0, 3.0), (10.0, -4.0)])

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import pytest
 
-from trajkit.settings import data_root
+from trajkit.core.errors import TrajkitError
+from trajkit.core.settings import data_root
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """An explicitly set TRAJKIT_DATA that does not exist stops the run: the real-data tests must not skip silently."""
+    try:
+        data_root()
+    except TrajkitError as e:
+        raise pytest.UsageError(str(e)) from None
 
 
 @pytest.fixture(scope="session")

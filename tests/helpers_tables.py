@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from trajkit.schema import TrackTable
-from trajkit.stages import StageSettings, build_table
+from trajkit.table.schema import TrackTable
+from trajkit.table.stages import StageSettings, build_table
 
 
 def synthetic_tracks(

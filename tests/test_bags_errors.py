@@ -13,7 +13,7 @@ from arath_helpers import rewrite_bag, small_bag
 from click.testing import CliRunner
 
 from trajkit.cli import main
-from trajkit.simulate import TOPICS
+from trajkit.sim.herd import TOPICS
 
 CLOUD = "sensor_msgs/msg/PointCloud2"
 

@@ -2,9 +2,9 @@
 
 from click.testing import CliRunner
 
-from trajkit import zoo
 from trajkit.cli import main
-from trajkit.schema import read_table
+from trajkit.models import registry
+from trajkit.table.schema import read_table
 
 
 def test_demo_runs_the_whole_mission(tmp_path):
@@ -12,8 +12,8 @@ def test_demo_runs_the_whole_mission(tmp_path):
     r = CliRunner().invoke(main, ["demo", "--out", str(out), "--cows", "8", "--duration", "12", "--horizons", "8"])
     assert r.exit_code == 0, r.output
     assert "Traceback" not in r.output
-    for name in zoo.names():
-        assert f"| {zoo.get(name).display_name} |" in r.output
+    for name in registry.names():
+        assert f"| {registry.get(name).display_name} |" in r.output
     assert r.output.strip().splitlines()[-1].startswith("outputs: bag ")
     assert (out / "bench" / "table1.md").is_file() and (out / "tracks_eval.md").is_file()
     t = read_table(out / "table" / "herd.parquet")

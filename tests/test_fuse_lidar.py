@@ -11,12 +11,12 @@ import pytest
 from arath_helpers import small_bag
 from click.testing import CliRunner
 
-from trajkit.arath import fuse_bag, fuse_lidar, load_spec
 from trajkit.cli import main
-from trajkit.perception import PerceptionSettings, association_scores, cluster, obstacles, summarise
-from trajkit.schema import read_table
-from trajkit.track_eval import evaluate
-from trajkit.tracking import Tracker, TrackerSettings
+from trajkit.robot.fusion import fuse_bag, fuse_lidar, load_spec
+from trajkit.robot.perception import PerceptionSettings, association_scores, cluster, obstacles, summarise
+from trajkit.robot.track_eval import evaluate
+from trajkit.robot.tracking import Tracker, TrackerSettings
+from trajkit.table.schema import read_table
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
-"""The fused C++ roll-outs (trajkit/models/fused_rollout.cpp) compute what the torch path computes: predictions and
-seeded samples of ResponseRNN and Social-LSTM agree to 1e-5 on graphs with mixed types, gaps, padding, no robot, a
+"""The fused C++ roll-outs (trajkit/models/kernels/fused_rollout.cpp) compute what the torch path computes:
+predictions and seeded samples of ResponseRNN and Social-LSTM agree to 1e-5 on graphs with mixed types, gaps, padding, no robot, a
 radius, the padded layout and shared observed steps; a failed build falls back to the torch path with a warning."""
 
 from __future__ import annotations
@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from tests.test_response_rnn import _mixed_batch, _model
-from trajkit import zoo
-from trajkit.models import fused, grouped, response_rnn
+from trajkit.models import registry
+from trajkit.models.kernels import fused, grouped
 from trajkit.models.response_rnn import RRNNPos, RRNNVel
-from trajkit.scenes import crowd_batch
+from trajkit.models.response_rnn import graph as rrnn_graph
+from trajkit.sim.scenes import crowd_batch
 
 needs_kernels = pytest.mark.skipif(fused.ops() is None, reason="fused kernels could not be built here")
 
@@ -62,7 +63,7 @@ def test_rrnn_fused_equals_torch_path(cls, config, monkeypatch):
 def test_rrnn_fused_observed_steps_only_and_outputs_from():
     model = _model(RRNNVel)
     batch = _mixed_batch()
-    gi = response_rnn.batch_graph(batch, steps=batch.obs_len, n_types=model.net.n_types, **model._args())
+    gi = rrnn_graph.batch_graph(batch, steps=batch.obs_len, n_types=model.net.n_types, **model._args())
     real = gi.plan.node.real  # the layout's dummy rows are never read
     with torch.inference_mode():
         for outputs_from in (0, 3, batch.obs_len):
@@ -73,7 +74,8 @@ def test_rrnn_fused_observed_steps_only_and_outputs_from():
 
 def _slstm(**config):
     torch.manual_seed(0)
-    m = zoo.get("slstm")({"hidden": 32, "embed": 16, "social_embed": 16, "grid": 4, "neighbourhood": 3.0, **config})
+    m = registry.get("slstm")({"hidden": 32, "embed": 16, "social_embed": 16, "grid": 4, "neighbourhood": 3.0,
+                               **config})
     m.stats = {"mean": [0.5, -0.3], "std": [2.0, 1.5]}
     m.extra["motion_std"] = [0.1, 0.3]
     return m

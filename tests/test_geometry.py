@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from trajkit import geometry
-from trajkit.errors import TrajkitError
-from trajkit.samples import write_synthetic_sdd
+from trajkit.core.errors import TrajkitError
+from trajkit.datasets import geometry
+from trajkit.datasets.samples import write_synthetic_sdd
 
 
 def test_landmark_table_gives_mean_scale_and_spread(tmp_path):

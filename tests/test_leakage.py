@@ -8,9 +8,9 @@ import pytest
 import torch
 from helpers_tables import synthetic_table
 
-from trajkit import zoo
-from trajkit.training import TrainConfig
-from trajkit.windows import WindowSpec, build_windows, split_windows
+from trajkit.models import registry
+from trajkit.models.training import TrainConfig
+from trajkit.table.windows import WindowSpec, build_windows, split_windows
 
 SPEC = WindowSpec(12, 8)
 
@@ -32,10 +32,10 @@ def _perturb_future(batch, seed: int):
     return type(batch)(**{**batch.__dict__, "pos": pos, "mask": mask})
 
 
-@pytest.mark.parametrize("name", zoo.names())
+@pytest.mark.parametrize("name", registry.names())
 def test_prediction_ignores_the_future(name, splits):
     torch.manual_seed(0)
-    model = zoo.get(name)()
+    model = registry.get(name)()
     model.fit(splits.train, splits.val, TrainConfig(epochs=1, max_train_windows=32, max_val_windows=16,
                                                     batch_size=16))
     batch = splits.test.batch(range(min(8, len(splits.test))))

@@ -11,13 +11,15 @@ import pytest
 import torch
 from helpers_tables import synthetic_table
 
-from trajkit import metrics, zoo
-from trajkit.batch import Batch
-from trajkit.errors import TrajkitError
-from trajkit.evaluation import evaluate_model, summarise
-from trajkit.models.motion import bivariate_nll, fill_observed
-from trajkit.training import TrainConfig, read_log
-from trajkit.windows import build_windows, spec_for_horizon, split_windows
+from trajkit.core.errors import TrajkitError
+from trajkit.eval import metrics
+from trajkit.eval.evaluation import evaluate_model, summarise
+from trajkit.models import registry
+from trajkit.models.gaussian import bivariate_nll
+from trajkit.models.motion import fill_observed
+from trajkit.models.training import TrainConfig, read_log
+from trajkit.table.batch import Batch
+from trajkit.table.windows import build_windows, spec_for_horizon, split_windows
 
 
 def _batch_from_tracks(xy: np.ndarray, obs_len: int) -> Batch:
@@ -44,7 +46,7 @@ def test_ctrv_reproduces_circular_motion_by_hand():
     cw = c + 7.0 * np.stack([np.cos(1.0 - 0.2 * t), np.sin(1.0 - 0.2 * t)], axis=1)
     still = np.tile([5.0, 5.0], (len(t), 1))
     xy = np.stack([ccw, cw, still])
-    model = zoo.get("ctrv")()
+    model = registry.get("ctrv")()
     pred = model.predict(_batch_from_tracks(xy, 32))
     # hand-computed: the future of the same circles; float32 positions bound the error
     np.testing.assert_allclose(pred.mean[0, 0].numpy(), ccw[32:], atol=2e-4)
@@ -57,7 +59,7 @@ def test_ctrv_reproduces_circular_motion_by_hand():
 
 
 def test_ctrv_fit_gives_growing_sigmas_and_finite_nll(splits):
-    model = zoo.get("ctrv")()
+    model = registry.get("ctrv")()
     model.fit(splits.train, splits.val)
     sig = model.sigma
     assert sig.shape == (8, 2) and (np.diff(sig[:, 0]) > 0).all() and (np.diff(sig[:, 1]) > 0).all()
@@ -67,7 +69,7 @@ def test_ctrv_fit_gives_growing_sigmas_and_finite_nll(splits):
 
 def test_red_trains_loss_falls_and_beats_zero_motion(splits, tmp_path):
     torch.manual_seed(0)
-    model = zoo.get("red")()
+    model = registry.get("red")()
     cfg = TrainConfig(epochs=3, batch_size=32, max_val_windows=64, out_dir=str(tmp_path / "run"))
     hist = model.fit(splits.train, splits.val, cfg)
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]
@@ -83,7 +85,7 @@ def test_red_trains_loss_falls_and_beats_zero_motion(splits, tmp_path):
     assert red_ade < 0.5 * zero_ade
     # save/load round trip: same predictions, same samples
     model.save(tmp_path / "m")
-    again = zoo.load(tmp_path / "m")
+    again = registry.load(tmp_path / "m")
     assert torch.equal(again.predict(b).params, model.predict(b).params)
     assert torch.equal(again.sample(b, 3, seed=4), model.sample(b, 3, seed=4))
     assert again.extra["motion_std"] == model.extra["motion_std"]
@@ -91,37 +93,37 @@ def test_red_trains_loss_falls_and_beats_zero_motion(splits, tmp_path):
 
 def test_training_is_deterministic_and_resume_continues(splits, tmp_path):
     base = dict(max_train_windows=96, max_val_windows=32, batch_size=32)
-    a = zoo.get("red")({"hidden": 16, "embed": 8})
+    a = registry.get("red")({"hidden": 16, "embed": 8})
     ha = a.fit(splits.train, splits.val, TrainConfig(epochs=3, **base))
-    b = zoo.get("red")({"hidden": 16, "embed": 8})
+    b = registry.get("red")({"hidden": 16, "embed": 8})
     b.fit(splits.train, splits.val, TrainConfig(epochs=2, out_dir=str(tmp_path), **base))
-    c = zoo.get("red")({"hidden": 16, "embed": 8})
+    c = registry.get("red")({"hidden": 16, "embed": 8})
     hc = c.fit(splits.train, splits.val, TrainConfig(epochs=3, out_dir=str(tmp_path), resume=True, **base))
     assert [h["train_loss"] for h in hc] == [h["train_loss"] for h in ha]
     for k, v in a.net.state_dict().items():
         assert torch.equal(v, c.net.state_dict()[k])
     # a checkpoint of another config is refused
-    d = zoo.get("red")({"hidden": 8, "embed": 8})
+    d = registry.get("red")({"hidden": 8, "embed": 8})
     with pytest.raises(TrajkitError, match="another model, config"):
         d.fit(splits.train, splits.val, TrainConfig(epochs=3, out_dir=str(tmp_path), resume=True, **base))
 
 
 def test_load_refuses_other_model_and_mismatched_weights(splits, tmp_path):
-    ctrv = zoo.get("ctrv")()
+    ctrv = registry.get("ctrv")()
     ctrv.fit(splits.train, splits.val)
     ctrv.save(tmp_path / "ctrv")
     with pytest.raises(TrajkitError, match="holds a 'ctrv' model, not 'red'"):
-        zoo.get("red").load(tmp_path / "ctrv")
-    red = zoo.get("red")({"hidden": 8, "embed": 4})
+        registry.get("red").load(tmp_path / "ctrv")
+    red = registry.get("red")({"hidden": 8, "embed": 4})
     red.set_data(splits.train)
     red.save(tmp_path / "red")
     meta = json.loads((tmp_path / "red" / "model.json").read_text())
     meta["config"]["hidden"] = 16
     (tmp_path / "red" / "model.json").write_text(json.dumps(meta))
     with pytest.raises(TrajkitError, match="weights do not fit"):
-        zoo.load(tmp_path / "red")
+        registry.load(tmp_path / "red")
     with pytest.raises(TrajkitError, match="unknown config key"):
-        zoo.get("red")({"hiden": 3})
+        registry.get("red")({"hiden": 3})
 
 
 def test_metrics_by_hand():
@@ -150,7 +152,7 @@ def test_fill_observed_uses_only_earlier_or_first_steps():
 
 
 def test_red_optimised_inference_equals_eager(splits):
-    model = zoo.get("red")({"hidden": 16, "embed": 8})
+    model = registry.get("red")({"hidden": 16, "embed": 8})
     model.fit(splits.train, splits.val, TrainConfig(epochs=1, max_train_windows=32, max_val_windows=8))
     b = splits.test.batch(range(6))
     eager = model.predict(b).params

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trajkit.errors import TrajkitError
-from trajkit.resampling import resample_arrays, resample_tracks
+from trajkit.core.errors import TrajkitError
+from trajkit.table.resampling import resample_arrays, resample_tracks
 
 
 def _tracks(frames, fps, agent=0, scene="s"):

@@ -8,11 +8,15 @@ import math
 import pytest
 import torch
 
-from trajkit import zoo
-from trajkit.batch import TYPE_INDEX, Batch
-from trajkit.models import grouped, response_rnn
-from trajkit.models.response_rnn import RRNNPos, RRNNVel, batch_graph, gaussian_params, node_index
-from trajkit.scenes import crowd_batch
+from trajkit.models import registry
+from trajkit.models.gaussian import params_from_raw
+from trajkit.models.kernels import grouped
+from trajkit.models.response_rnn import RRNNPos, RRNNVel
+from trajkit.models.response_rnn import graph as rrnn_graph
+from trajkit.models.response_rnn import model as rrnn_model
+from trajkit.models.response_rnn.graph import batch_graph, node_index
+from trajkit.sim.scenes import crowd_batch
+from trajkit.table.batch import TYPE_INDEX, Batch, repeat_batch, window_chunks
 
 TYPES = ["pedestrian", "biker", "car"]
 
@@ -21,7 +25,7 @@ TYPES = ["pedestrian", "biker", "car"]
 
 
 def _lstm(x, h, c, w_ih, w_hh, b):
-    """One LSTM cell on vectors, gate order (i, f, o, g) like trajkit.models.grouped."""
+    """One LSTM cell on vectors, gate order (i, f, o, g) like trajkit.models.kernels.grouped."""
     hdim = h.shape[0]
     z = x @ w_ih + h @ w_hh + b
     i, f, o = torch.sigmoid(z[:hdim]), torch.sigmoid(z[hdim : 2 * hdim]), torch.sigmoid(z[2 * hdim : 3 * hdim])
@@ -169,7 +173,7 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
         monkeypatch.setattr(grouped, "PAD_SLACK", 100.0)
         config = {}
     if config == "index":  # force the roll-out's edge inputs by index lookups rather than the dense matrix
-        monkeypatch.setattr(response_rnn, "INCIDENCE_DENSE_LIMIT", 0)
+        monkeypatch.setattr(rrnn_graph, "INCIDENCE_DENSE_LIMIT", 0)
         config = {"fused": False}  # (the fused kernel always looks edge inputs up by index)
     model = _model(cls, **config)
     batch = _mixed_batch()
@@ -180,7 +184,7 @@ def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
         for (b, i), raw in ref.items():
             if not batch.mask[b, i, batch.obs_len - 1]:
                 continue
-            p = gaussian_params(raw)
+            p = params_from_raw(raw)
             if cls.velocity:
                 unit = torch.tensor(model.extra["motion_std"])
                 last = batch.pos[b, i, batch.obs_len - 1]
@@ -218,18 +222,18 @@ SMALL = {"embed": 32, "edge_hidden": 48, "node_hidden": 32, "att_dim": 16}
 
 @pytest.fixture(scope="module")
 def avoid_splits():
-    from trajkit.scenes import avoidance_tracks
-    from trajkit.stages import StageSettings, build_table
-    from trajkit.windows import WindowSpec, build_windows, split_windows
+    from trajkit.sim.scenes import avoidance_tracks
+    from trajkit.table.stages import StageSettings, build_table
+    from trajkit.table.windows import WindowSpec, build_windows, split_windows
 
     table = build_table(avoidance_tracks(120, 3, seed=0), StageSettings(), {"source": "tests/test_response_rnn.py"})
     return split_windows(build_windows([table], WindowSpec(OBS, PRED, stride=3)))
 
 
 def _fit(name: str, splits, epochs: int = 6, **config):
-    from trajkit.training import TrainConfig
+    from trajkit.models.training import TrainConfig
 
-    model = zoo.get(name)({**SMALL, **config})
+    model = registry.get(name)({**SMALL, **config})
     model.fit(splits.train, splits.val, TrainConfig(epochs=epochs, batch_size=32, patience=epochs, seed=0))
     return model
 
@@ -249,7 +253,7 @@ def _two_futures(b: int = 48, seed: int = 5):
     agent paths under each future (simulated), and both futures."""
     import numpy as np
 
-    from trajkit.scenes import make_batch, simulate_avoidance
+    from trajkit.sim.scenes import make_batch, simulate_avoidance
 
     rng = np.random.default_rng(seed)
     agents = rng.uniform(-1.0, 1.0, (b, 3, 2))
@@ -308,7 +312,7 @@ def test_training_lowers_the_loss(trained_vel):
 def test_save_load_round_trip_and_unseen_type(trained_vel, tmp_path):
     batch, futures, _ = _two_futures(8)
     trained_vel.save(tmp_path / "m")
-    loaded = zoo.load(tmp_path / "m")
+    loaded = registry.load(tmp_path / "m")
     assert type(loaded) is RRNNVel and loaded.extra["fallback_type"] == "pedestrian"
     torch.testing.assert_close(loaded.predict(batch, futures[1]).params, trained_vel.predict(batch, futures[1]).params,
                                rtol=0, atol=0)
@@ -331,12 +335,12 @@ def test_sampling_is_seeded_and_follows_the_mean(trained_vel):
 
 def test_short_training_on_mixed_types_with_robot():
     from tests.helpers_tables import synthetic_table
-    from trajkit.training import TrainConfig
-    from trajkit.windows import WindowSpec, build_windows, split_windows
+    from trajkit.models.training import TrainConfig
+    from trajkit.table.windows import WindowSpec, build_windows, split_windows
 
     splits = split_windows(build_windows([synthetic_table(n_agents=4, duration_s=30.0, robot=True)],
                                          WindowSpec(8, 4, stride=4)))
-    model = zoo.get("rrnn_pos")({**SMALL, "radius": 8.0})
+    model = registry.get("rrnn_pos")({**SMALL, "radius": 8.0})
     hist = model.fit(splits.train, splits.val, TrainConfig(epochs=3, batch_size=16, patience=3, seed=0))
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]
     assert model.extra["types"] == ["pedestrian", "biker", "skater"]
@@ -348,8 +352,8 @@ def test_passes_split_by_edge_budget_give_the_same_predictions(monkeypatch):
     model = _model(RRNNVel)
     batch = crowd_batch(5, 4, 5, 3, types=("pedestrian", "biker"), gaps=True, seed=8)
     whole = model.predict(batch).params
-    monkeypatch.setattr(response_rnn, "MAX_EDGES_PER_PASS", 20)  # one or two windows per pass
-    assert len(response_rnn.window_chunks(batch, 20)) > 2
+    monkeypatch.setattr(rrnn_model, "MAX_EDGES_PER_PASS", 20)  # one or two windows per pass
+    assert len(window_chunks(batch, 20)) > 2
     torch.testing.assert_close(model.predict(batch).params, whole, atol=1e-6, rtol=1e-6)
     assert model.sample(batch, 3, seed=1).shape == (3, 5, 4, 3, 2)
 
@@ -363,8 +367,8 @@ def test_samples_share_the_observed_steps_exactly(config, monkeypatch):
     batch = _mixed_batch()
     args = model._args()
     with torch.no_grad():
-        rep = response_rnn.repeat_batch(batch, 4)
-        a = response_rnn.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3))
-        b = response_rnn.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3),
+        rep = repeat_batch(batch, 4)
+        a = rrnn_model.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3))
+        b = rrnn_model.rollout(model.net, rep, **args, sample=True, generator=torch.Generator().manual_seed(3),
                                  shared=(batch, 4))
     torch.testing.assert_close(a[1], b[1], atol=1e-5, rtol=1e-5)

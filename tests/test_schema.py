@@ -8,9 +8,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from trajkit.errors import TrajkitError
-from trajkit.schema import COLUMNS, TrackTable, read_table, read_tables, write_table
-from trajkit.stages import StageSettings, build_table
+from trajkit.core.errors import TrajkitError
+from trajkit.table.schema import COLUMNS, TrackTable, read_table, read_tables, write_table
+from trajkit.table.stages import StageSettings, build_table
 
 
 def small_table(n_agents=3, n=60, scene="s0", cart=False) -> TrackTable:

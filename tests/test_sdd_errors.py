@@ -1,16 +1,16 @@
 """Bad input to `trajkit run`: one clear line naming the file/line, exit code 2, no traceback, no partial output."""
 
-from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
 from trajkit.cli import main
-from trajkit.readers import sdd_video_path
-from trajkit.samples import write_synthetic_sdd
-from trajkit.schema import read_table
+from trajkit.core import resources
+from trajkit.datasets.samples import write_synthetic_sdd
+from trajkit.datasets.sdd import sdd_video_path
+from trajkit.table.schema import read_table
 
-SPEC = str(Path(__file__).resolve().parent.parent / "pipelines" / "sdd.toml")
+SPEC = str(resources.packaged("pipelines", "sdd"))
 
 
 @pytest.fixture()

@@ -1,17 +1,17 @@
 """The SDD pipeline end to end, on generated SDD-format files and on the real shared SDD videos."""
 
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from trajkit.pipeline import run_pipeline
-from trajkit.readers import read_sdd_annotations, sdd_video_path
-from trajkit.samples import write_synthetic_sdd
-from trajkit.schema import read_table
+from trajkit.core import resources
+from trajkit.datasets.pipeline import run_pipeline
+from trajkit.datasets.samples import write_synthetic_sdd
+from trajkit.datasets.sdd import read_sdd_annotations, sdd_video_path
+from trajkit.table.schema import read_table
 
-SPEC = Path(__file__).resolve().parent.parent / "pipelines" / "sdd.toml"
+SPEC = resources.packaged("pipelines", "sdd")
 
 
 def spec_with(tmp_path, fps=29.97, extra=""):
@@ -107,7 +107,7 @@ def test_fallback_scale_is_recorded_as_estimate(tmp_path):
 
 @pytest.mark.parametrize("video,fps", [("hyang_7", 30.0), ("quad_0", 30.0)])
 def test_real_sdd_displacements_match_annotations_times_landmark_scale(tmp_path, sdd_root, video, fps):
-    from trajkit.geometry import read_landmark_table
+    from trajkit.datasets.geometry import read_landmark_table
 
     pairs = read_landmark_table(sdd_root / "H_SDD.txt")[video]
     scale = float(np.mean([p.metres / np.hypot(p.pixel_x, p.pixel_y) for p in pairs]))

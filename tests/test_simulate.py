@@ -9,10 +9,10 @@ import pytest
 from arath_helpers import small_bag
 from scipy.spatial.transform import Rotation
 
-from trajkit import poses
-from trajkit.bags import BagReader, BagWriter, cloud_to_xyz, header, stamp_ns, xyz_to_cloud
-from trajkit.errors import TrajkitError
-from trajkit.simulate import (
+from trajkit.core.errors import TrajkitError
+from trajkit.robot import poses
+from trajkit.robot.bags import BagReader, BagWriter, cloud_to_xyz, header, stamp_ns, xyz_to_cloud
+from trajkit.sim.herd import (
     CLOUD_POINT_STEP,
     TOPICS,
     Herd,

@@ -7,10 +7,10 @@ import math
 import pytest
 import torch
 
-from trajkit import zoo
-from trajkit.models.response_rnn import gaussian_params
+from trajkit.models import registry
+from trajkit.models.gaussian import params_from_raw
 from trajkit.models.social_lstm import SocialLSTM
-from trajkit.scenes import crowd_batch
+from trajkit.sim.scenes import crowd_batch
 
 SMALL = {"hidden": 16, "embed": 8, "social_embed": 8, "grid": 4, "neighbourhood": 4.0}
 
@@ -74,7 +74,7 @@ def test_vectorised_equals_per_agent_reference():
         for (b, i), raw in ref.items():
             if not batch.mask[b, i, batch.obs_len - 1]:
                 continue
-            p = gaussian_params(raw)
+            p = params_from_raw(raw)
             unit = model._unit()
             mu = batch.pos[b, i, batch.obs_len - 1] + torch.cumsum(p[:, :2] * unit, dim=0)
             torch.testing.assert_close(pred[b, i, :, :2], mu, atol=1e-5, rtol=1e-5)
@@ -87,11 +87,11 @@ def test_vectorised_equals_per_agent_reference():
 @pytest.fixture(scope="module")
 def trained():
     from tests.helpers_tables import synthetic_table
-    from trajkit.training import TrainConfig
-    from trajkit.windows import WindowSpec, build_windows, split_windows
+    from trajkit.models.training import TrainConfig
+    from trajkit.table.windows import WindowSpec, build_windows, split_windows
 
     splits = split_windows(build_windows([synthetic_table(n_agents=5, duration_s=40.0)], WindowSpec(8, 6, stride=2)))
-    model = zoo.get("slstm")({**SMALL, "hidden": 32})
+    model = registry.get("slstm")({**SMALL, "hidden": 32})
     model.fit(splits.train, splits.val, TrainConfig(epochs=4, batch_size=32, patience=4, seed=0))
     return model, splits
 
@@ -112,7 +112,7 @@ def test_save_load_round_trip(trained, tmp_path):
     model, splits = trained
     batch = splits.test.batch(range(min(6, len(splits.test))))
     model.save(tmp_path / "s")
-    loaded = zoo.load(tmp_path / "s")
+    loaded = registry.load(tmp_path / "s")
     assert isinstance(loaded, SocialLSTM) and loaded.stats == model.stats
     torch.testing.assert_close(loaded.predict(batch).params, model.predict(batch).params, rtol=0, atol=0)
     torch.testing.assert_close(loaded.sample(batch, 5, seed=2), model.sample(batch, 5, seed=2), rtol=0, atol=0)

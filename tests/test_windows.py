@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 from helpers_tables import synthetic_table, synthetic_tracks
 
-from trajkit.errors import TrajkitError
-from trajkit.stages import StageSettings, build_table
-from trajkit.windows import WindowSpec, build_windows, spec_for_horizon, split_windows
+from trajkit.core.errors import TrajkitError
+from trajkit.table.stages import StageSettings, build_table
+from trajkit.table.windows import WindowSpec, build_windows, spec_for_horizon, split_windows
 
 
 @pytest.fixture(scope="module")

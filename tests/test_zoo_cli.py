@@ -13,10 +13,10 @@ import torch
 from click.testing import CliRunner
 from helpers_tables import synthetic_table, synthetic_tracks
 
-from trajkit import zoo
 from trajkit.cli import main
-from trajkit.schema import ARROW_SCHEMA, write_table
-from trajkit.stages import StageSettings, build_table
+from trajkit.models import registry
+from trajkit.table.schema import ARROW_SCHEMA, write_table
+from trajkit.table.stages import StageSettings, build_table
 
 
 def _run(*args: str):
@@ -51,11 +51,11 @@ def test_bench_quick_prints_table1_and_caches(data, tmp_path):
     args = ["bench", "--models", "all", "--data", str(data), "--horizons", "8", "--quick", "--out", str(tmp_path)]
     r = _run(*args)
     assert r.exit_code == 0, r.output
-    for name in zoo.names():
-        assert f"| {zoo.get(name).display_name} | " in r.output
+    for name in registry.names():
+        assert f"| {registry.get(name).display_name} | " in r.output
     assert (tmp_path / "table1.md").read_text().splitlines()[0].startswith("| Model | synth 8 ADE | synth 8 FDE |")
     table = pd.read_csv(tmp_path / "table1.csv")
-    assert len(table) == len(zoo.names()) and (table["synth 8 ADE"] > 0).all()
+    assert len(table) == len(registry.names()) and (table["synth 8 ADE"] > 0).all()
     report = json.loads((tmp_path / "table1.json").read_text())
     assert not any(t["cached"] for t in report["timings"])
     again = _run(*args)
@@ -125,15 +125,15 @@ def test_unknown_model_and_bad_options(data, tmp_path):
 
 
 def test_zoo_configs_are_valid_for_their_models():
-    from trajkit.training import train_config_for
+    from trajkit.models.training import train_config_for
 
-    for name in zoo.names():
-        sections = zoo.load_config(name)
-        zoo.get(name)(sections["model"])  # unknown keys raise
+    for name in registry.names():
+        sections = registry.load_config(name)
+        registry.get(name)(sections["model"])  # unknown keys raise
         train_config_for(name, sections)
         train_config_for(name, sections, quick=True)
-        assert zoo.config_path(name).is_file(), f"zoo/{name}.toml missing"
-        assert zoo.config_path(name).with_suffix(".md").is_file(), f"zoo/{name}.md (model card) missing"
+        assert registry.config_path(name).is_file(), f"zoo/{name}.toml missing"
+        assert registry.config_path(name).with_suffix(".md").is_file(), f"zoo/{name}.md (model card) missing"
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error when CUDA is absent")

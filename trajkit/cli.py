@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from trajkit.errors import TrajkitError
+from trajkit.core.errors import TrajkitError
 
 EXIT_USER_ERROR = 2
 
@@ -58,7 +58,7 @@ def run_cmd(spec: str, root: str, out: str, videos: str | None, skip_missing: bo
     """Run a dataset pipeline SPEC (e.g. pipelines/sdd.toml) and write one canonical Parquet table."""
     import time
 
-    from trajkit.pipeline import run_pipeline_table
+    from trajkit.datasets.pipeline import run_pipeline_table
 
     t0 = time.perf_counter()
     path, table = run_pipeline_table(spec, root, out, videos=_csv_list(videos), skip_missing=skip_missing,
@@ -92,12 +92,12 @@ def demo_cmd(out: str, cows: int, duration: float, seed: int, horizons: str) -> 
     """The whole mission on an embedded default: simulate a herd bag -> fuse-lidar -> Parquet -> bench -> Table 1."""
     from pathlib import Path
 
-    from trajkit import zoo
-    from trajkit.arath import fuse_lidar, load_spec
-    from trajkit.benchmark import BenchConfig, parse_horizons, run_bench
-    from trajkit.io import write_text_atomic
-    from trajkit.simulate import HerdConfig, simulate_herd
-    from trajkit.track_eval import evaluate, format_markdown
+    from trajkit.core.io import write_text_atomic
+    from trajkit.eval.benchmark import BenchConfig, parse_horizons, run_bench
+    from trajkit.models import registry
+    from trajkit.robot.fusion import fuse_lidar, load_spec
+    from trajkit.robot.track_eval import evaluate, format_markdown
+    from trajkit.sim.herd import HerdConfig, simulate_herd
 
     root = Path(out)
     bag = root / "herd.bag"
@@ -112,7 +112,7 @@ def demo_cmd(out: str, cows: int, duration: float, seed: int, horizons: str) -> 
     click.echo(f"[3/4] tracks vs simulator truth: MOTA {m['MOTA']:.3f}, IDF1 {m['IDF1']:.3f}, "
                f"RMSE {m['RMSE m']:.3f} m")
     click.echo("[4/4] trajkit bench --models all --quick")
-    rep = run_bench(BenchConfig(data=str(root / "table"), models=zoo.names(), horizons=parse_horizons(horizons),
+    rep = run_bench(BenchConfig(data=str(root / "table"), models=registry.names(), horizons=parse_horizons(horizons),
                                 quick=True, out=str(root / "bench")))
     click.echo(rep["markdown"])
     click.echo(f"outputs: bag {bag}, table {paths['table']}, track metrics {report}, "
@@ -140,7 +140,7 @@ def simulate() -> None:
 def simulate_herd_cmd(out: str, cows: int, duration: float, seed: int, beams: str, fmt: str, storage: str,
                       response: str) -> None:
     """Simulate a herd around a driving robot and record LiDAR, camera detections, odometry, tf and truth."""
-    from trajkit.simulate import HerdConfig, simulate_herd
+    from trajkit.sim.herd import HerdConfig, simulate_herd
 
     cfg = HerdConfig(n_cows=cows, duration_s=duration, seed=seed, beams=int(beams), response=response)
     s = simulate_herd(cfg, out, fmt=fmt, storage=storage)
@@ -155,7 +155,7 @@ def fuse_lidar_cmd(bag: str, out: str, spec: str | None) -> None:
     """LiDAR + camera fusion: ground, clusters, tracks, classes -> the canonical 15 Hz table."""
     import time
 
-    from trajkit.arath import fuse_lidar
+    from trajkit.robot.fusion import fuse_lidar
 
     t0 = time.perf_counter()
     res, paths = fuse_lidar(bag, out, spec)
@@ -177,9 +177,9 @@ def fuse_lidar_cmd(bag: str, out: str, spec: str | None) -> None:
 def eval_tracks_cmd(bag: str, tracks: str, spec: str | None, match_m: float, min_returns: int,
                     report: str | None) -> None:
     """Compare fused tracks with the simulator's truth: MOTA, IDF1, ID switches, HOTA, RMSE, class accuracy."""
-    from trajkit.arath import load_spec
-    from trajkit.io import write_text_atomic
-    from trajkit.track_eval import evaluate, format_lines, format_markdown
+    from trajkit.core.io import write_text_atomic
+    from trajkit.robot.fusion import load_spec
+    from trajkit.robot.track_eval import evaluate, format_lines, format_markdown
 
     m = evaluate(bag, tracks, load_spec(spec), match_m=match_m, min_returns=min_returns)
     click.echo(format_lines(m))
@@ -209,7 +209,7 @@ def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str,
               epochs: int | None, batch_size: int | None, max_train_windows: int | None, seed: int, device: str,
               resume: bool) -> None:
     """Train a zoo model on the non-test folds of a table folder and save it to --out."""
-    from trajkit.training import train_named
+    from trajkit.app import train_named
 
     summary = train_named(model_name, data, obs_len, pred_len, out, config_path=config_path, epochs=epochs,
                           batch_size=batch_size, max_train_windows=max_train_windows, seed=seed, device=device,
@@ -228,7 +228,7 @@ def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str,
 def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
                  out: str | None) -> None:
     """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE by dataset, agent type and close range)."""
-    from trajkit.evaluation import evaluate_named
+    from trajkit.app import evaluate_named
 
     click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out), nl=False)
 
@@ -247,7 +247,7 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 def bench_cmd(models_spec: str, data: str, horizons: str, quick: bool, out: str, cache: str | None, seed: int,
               device: str, epochs: int | None, max_train_windows: int | None) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
-    from trajkit.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
+    from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
     cfg = BenchConfig(data=data, models=parse_models(models_spec), horizons=parse_horizons(horizons), quick=quick,
                       out=out, cache=cache, seed=seed, device=device, epochs=epochs,
@@ -261,7 +261,7 @@ def bench_cmd(models_spec: str, data: str, horizons: str, quick: bool, out: str,
 @main.command("models")
 def models_cmd() -> None:
     """List the registered zoo models."""
-    from trajkit import zoo
+    from trajkit.models import registry
 
-    for n in zoo.names():
-        click.echo(f"{n}\t{zoo.get(n).display_name}")
+    for n in registry.names():
+        click.echo(f"{n}\t{registry.get(n).display_name}")

@@ -9,8 +9,9 @@ from typing import Any, ClassVar
 
 import torch
 
-from trajkit.batch import Batch, Prediction, gaussian_samples
-from trajkit.errors import TrajkitError
+from trajkit.core.errors import TrajkitError
+from trajkit.models.gaussian import samples
+from trajkit.table.batch import Batch, Prediction
 
 
 class TrajectoryModel(ABC):
@@ -59,7 +60,7 @@ WEIGHTS_FILE = "weights.pt"
 
 def write_model_meta(directory: str | Path, meta: dict[str, Any]) -> Path:
     """Write a model's identity (name, config, horizon, statistics) as `model.json` in `directory`, atomically."""
-    from trajkit.io import ensure_writable_dir, write_text_atomic
+    from trajkit.core.io import ensure_writable_dir, write_text_atomic
 
     d = ensure_writable_dir(directory)
     return write_text_atomic(d / MODEL_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
@@ -156,8 +157,8 @@ class TorchTrajectoryModel(TrajectoryModel):
         self.data_hash = train.data_hash
 
     def fit(self, train: Any, val: Any, config: Any = None) -> list[dict[str, Any]]:
-        """Train on `train` (a WindowSet), early-stopping on `val`, with trajkit.training; return the history."""
-        from trajkit.training import TrainConfig, train_model
+        """Train on `train` (a WindowSet), early-stopping on `val`, with trajkit.models.training; return the history."""
+        from trajkit.models.training import TrainConfig, train_model
 
         cfg = config if isinstance(config, TrainConfig) else TrainConfig(**(config or {}))
         self.set_data(train)
@@ -174,7 +175,7 @@ class TorchTrajectoryModel(TrajectoryModel):
         """k draws per agent from the per-step Gaussians of `predict` (independent across steps)."""
         pred = self.predict(batch, robot_future)
         g = torch.Generator().manual_seed(seed)
-        return gaussian_samples(pred.params.cpu(), k, g).to(pred.params.device)
+        return samples(pred.params.cpu(), k, g).to(pred.params.device)
 
     def identity(self) -> dict[str, Any]:
         """What makes a trained model what it is: name, config, horizon (compared on load and resume)."""
@@ -182,7 +183,7 @@ class TorchTrajectoryModel(TrajectoryModel):
 
     def save(self, directory: str | Path) -> Path:
         """Write weights (weights.pt) and model.json (name, config, horizon, stats, extra, data hash, history)."""
-        from trajkit.io import atomic_path, ensure_writable_dir
+        from trajkit.core.io import atomic_path, ensure_writable_dir
 
         d = ensure_writable_dir(directory)
         with atomic_path(d / WEIGHTS_FILE) as tmp:

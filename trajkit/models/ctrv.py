@@ -15,10 +15,11 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from trajkit import zoo
-from trajkit.batch import Batch, Prediction, gaussian_samples
+from trajkit.models import registry
 from trajkit.models.base import TrajectoryModel, check_config, read_model_meta, write_model_meta
-from trajkit.schema import GRID_HZ
+from trajkit.models.gaussian import samples
+from trajkit.table.batch import Batch, Prediction
+from trajkit.table.schema import GRID_HZ
 
 MIN_SIGMA = 0.01
 
@@ -70,7 +71,7 @@ def ctrv_rollout(pos: np.ndarray, mask: np.ndarray, pred_len: int, window: int =
     return out + last[:, None, :]
 
 
-@zoo.register("ctrv")
+@registry.register("ctrv")
 class CTRV(TrajectoryModel):
     """Constant turn rate and velocity; sigmas per horizon step fitted on training residuals."""
 
@@ -144,7 +145,7 @@ class CTRV(TrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
         """k draws, one standard-normal offset per trajectory for all steps (CTRV's errors grow along a path)."""
         pred = self.predict(batch, robot_future)
-        return gaussian_samples(pred.params, k, torch.Generator().manual_seed(seed), time_correlated=True)
+        return samples(pred.params, k, torch.Generator().manual_seed(seed), time_correlated=True)
 
     def save(self, directory: str | Path) -> Path:
         """Write model.json: config, horizon, statistics, and the fitted sigmas/rho."""

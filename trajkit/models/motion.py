@@ -1,4 +1,4 @@
-"""Shared tensor helpers for models: observed-track filling and Gaussian algebra, used by every zoo model."""
+"""Shared motion helpers for models: filling absent observed steps, and the velocity unit of a training set."""
 
 from __future__ import annotations
 
@@ -14,28 +14,6 @@ def fill_observed(pos: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     first = torch.where(mask, idx, torch.full_like(idx, t)).min(dim=-1, keepdim=True).values.clamp(max=t - 1)
     src = torch.where(last >= 0, last, first.expand_as(last))
     return torch.gather(pos, -2, src.unsqueeze(-1).expand(*src.shape, 2))
-
-
-def cumulative_gaussian(mu_d: torch.Tensor, sig_d: torch.Tensor, rho_d: torch.Tensor) -> torch.Tensor:
-    """Per-step displacement Gaussians [..., P] -> Gaussians of the summed offset after each step [..., P, 5]
-    (independent steps: means and covariances add)."""
-    cxx = torch.cumsum(sig_d[..., 0] ** 2, dim=-1)
-    cyy = torch.cumsum(sig_d[..., 1] ** 2, dim=-1)
-    cxy = torch.cumsum(rho_d * sig_d[..., 0] * sig_d[..., 1], dim=-1)
-    sx, sy = torch.sqrt(cxx), torch.sqrt(cyy)
-    rho = (cxy / (sx * sy)).clamp(-0.999, 0.999)
-    mu = torch.cumsum(mu_d, dim=-2)
-    return torch.cat([mu, sx.unsqueeze(-1), sy.unsqueeze(-1), rho.unsqueeze(-1)], dim=-1)
-
-
-def bivariate_nll(params: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
-    """Negative log-likelihood (nats) of points `xy` [..., 2] under bivariate Gaussians `params` [..., 5]."""
-    dx = (xy[..., 0] - params[..., 0]) / params[..., 2]
-    dy = (xy[..., 1] - params[..., 1]) / params[..., 3]
-    rho = params[..., 4]
-    one_m = torch.clamp(1 - rho**2, min=1e-6)
-    z = (dx**2 + dy**2 - 2 * rho * dx * dy) / one_m
-    return 0.5 * z + torch.log(2 * torch.pi * params[..., 2] * params[..., 3] * torch.sqrt(one_m))
 
 
 def displacement_scale(train: object, max_windows: int = 4000, seed: int = 0) -> list[float]:

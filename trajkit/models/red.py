@@ -15,12 +15,11 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from trajkit import zoo
-from trajkit.batch import Batch, Prediction, gaussian_samples
+from trajkit.models import registry
 from trajkit.models.base import TorchTrajectoryModel
-from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale, fill_observed
-
-MIN_SIGMA = 1e-3
+from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, params_from_raw, samples
+from trajkit.models.motion import displacement_scale, fill_observed
+from trajkit.table.batch import Batch, Prediction
 
 
 class _FixedHorizon(nn.Module):
@@ -52,7 +51,7 @@ class _REDNet(nn.Module):
         return self.head(dec)
 
 
-@zoo.register("red")
+@registry.register("red")
 class RED(TorchTrajectoryModel):
     """RNN encoder-decoder (2 LSTM layers x 64 units) over standardised relative motion; bivariate Gaussian output."""
 
@@ -107,7 +106,8 @@ class RED(TorchTrajectoryModel):
         disp = (filled[:, 1:] - filled[:, :-1]) / self._scale()
         fast = getattr(self, "_optimised", False) and not torch.is_grad_enabled() and not self.net.training
         raw = self._inference_net(pred_len)(disp) if fast else self.net(disp, pred_len)
-        return raw[..., :2], torch.exp(raw[..., 2:4]) + MIN_SIGMA, torch.tanh(raw[..., 4])
+        p = params_from_raw(raw)
+        return p[..., :2], p[..., 2:4], p[..., 4]
 
     def _steps(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int) -> torch.Tensor:
         """Per-step displacement Gaussians [M, pred_len, 5] in standardised units."""
@@ -170,7 +170,7 @@ class RED(TorchTrajectoryModel):
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
         st = self._steps(pos, mask, batch.pred_len)
-        d = gaussian_samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
+        d = samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
         last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
         paths = last + torch.cumsum(d, dim=-2) * self._scale()
         if present is None:

@@ -18,21 +18,20 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from trajkit import zoo
-from trajkit.batch import Batch, Prediction
-from trajkit.models import fused
+from trajkit.models import registry
 from trajkit.models.base import TorchTrajectoryModel
-from trajkit.models.grouped import inference_cached, with_bias_row
-from trajkit.models.motion import bivariate_nll, cumulative_gaussian, displacement_scale
-from trajkit.models.response_rnn import (
+from trajkit.models.gaussian import (
+    bivariate_nll,
+    cumulative_gaussian,
     default_params,
     draw,
-    gaussian_params,
-    repeat_batch,
+    params_from_raw,
     roll_noise,
-    slice_batch,
-    window_chunks,
 )
+from trajkit.models.kernels import fused
+from trajkit.models.kernels.grouped import inference_cached, with_bias_row
+from trajkit.models.motion import displacement_scale
+from trajkit.table.batch import Batch, Prediction, repeat_batch, slice_batch, window_chunks
 
 MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
@@ -66,7 +65,7 @@ class SocialLSTMNet(nn.Module):
     def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4, fused: bool = True):
         super().__init__()
         self.hidden, self.grid = hidden, grid
-        self.fused = fused  # inference on the CPU through the fused C++ roll-out (trajkit.models.fused)
+        self.fused = fused  # inference on the CPU through the fused C++ roll-out (trajkit.models.kernels.fused)
         self.embed = nn.Linear(2, embed)
         self.social = nn.Linear(grid * grid * hidden, social_embed)
         self.cell = nn.LSTMCell(embed + social_embed, hidden)
@@ -150,7 +149,7 @@ class SocialLSTMNet(nn.Module):
             pairs = pair_mask(roll_active)
             w_m, b_m = self.embed_metres(mean, std)
             for r in range(n_roll):
-                mu = draw(gaussian_params(out), generator, noise[r]) if noise is not None else out[..., :2]
+                mu = draw(params_from_raw(out), generator, noise[r]) if noise is not None else out[..., :2]
                 x_m = torch.addcmul(x_m, mu, unit)  # metres
                 onehot = grid_cells(x_m, None, self.grid, extent, pairs)
                 emb = torch.relu(torch.nn.functional.linear(x_m, w_m, b_m))
@@ -184,7 +183,7 @@ class SocialLSTMNet(nn.Module):
         return (raw.view(-1, b, n, 5).permute(1, 2, 0, 3), fed.view(n_roll, b, n, 2).permute(1, 2, 0, 3))
 
 
-@zoo.register("slstm")
+@registry.register("slstm")
 class SocialLSTM(TorchTrajectoryModel):
     """Social-LSTM: shared per-agent LSTM (128) with occupancy-grid social pooling; bivariate Gaussian output."""
 
@@ -220,7 +219,7 @@ class SocialLSTM(TorchTrajectoryModel):
         pos_std = self._std(batch.pos)
         raw, _ = self.net.run(pos_std[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
                               float(self.config["neighbourhood"]))
-        p = gaussian_params(raw)
+        p = params_from_raw(raw)
         counted = batch.mask[:, :, : batch.obs_len].float().mean(dim=-1) >= 0.5
         valid = batch.mask[:, :, :-1] & batch.mask[:, :, 1:] & counted[..., None]
         nll = bivariate_nll(p, (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit())
@@ -238,7 +237,7 @@ class SocialLSTM(TorchTrajectoryModel):
                                 roll_active=last, unit=self._unit(), std=self.std_t, mean=self.mean_t,
                                 outputs_from=obs - 1,
                                 sample=sample, generator=generator)
-        p = gaussian_params(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
+        p = params_from_raw(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
         unit = self._unit()
         step = draw(p[:, :, -1], generator) if sample else p[:, :, -1, :2]
         final = (fed[:, :, -1] if pred > 1 else pos_m[:, :, -1]) + step * unit

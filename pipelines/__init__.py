@@ -1,0 +1,1 @@
+"""Dataset pipeline specs (`<name>.toml`), installed as the package data `trajkit.pipelines`."""

@@ -1,0 +1,1 @@
+"""Raw dataset formats, one reader module each, and the declarative pipeline that runs a spec."""

@@ -1,0 +1,234 @@
+"""Pixel -> world transforms: one type (a 3x3 homography) however it was obtained.
+
+Three sources, as the SDD pipeline needs: a landmark-distance table in the `H_SDD.txt` format (two measured
+distances per video give metres per pixel), a CSV of pixel<->world landmark correspondences fitted with
+cv2.findHomography (RANSAC), or a 3x3 matrix file. World frame: x right, y up, metres; image v grows downwards,
+so scale-only transforms flip the sign of y.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from trajkit.core.errors import TrajkitError
+
+
+@dataclass(frozen=True)
+class PixelToWorld:
+    """A 3x3 homography mapping pixel (u, v) to world (x, y) metres, with a record of how it was obtained."""
+
+    matrix: np.ndarray
+    method: str
+    source: str
+    details: dict[str, Any] = field(default_factory=dict)
+    estimate: bool = False
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.matrix, dtype=np.float64)
+        if m.shape != (3, 3) or not np.isfinite(m).all():
+            raise TrajkitError(f"{self.source}: a pixel->world transform must be a finite 3x3 matrix")
+        if abs(np.linalg.det(m)) < 1e-15:
+            raise TrajkitError(f"{self.source}: the 3x3 pixel->world matrix is singular")
+        object.__setattr__(self, "matrix", m)
+
+    def apply(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Map pixel coordinate arrays to world metres (vectorised; exact for affine matrices)."""
+        m = self.matrix
+        u = np.asarray(u, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        if m[2, 0] == 0.0 and m[2, 1] == 0.0:
+            w = m[2, 2]
+            return (m[0, 0] * u + m[0, 1] * v + m[0, 2]) / w, (m[1, 0] * u + m[1, 1] * v + m[1, 2]) / w
+        pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2)
+        out = cv2.perspectiveTransform(pts, m).reshape(-1, 2)
+        return out[:, 0], out[:, 1]
+
+    def record(self) -> dict[str, Any]:
+        """JSON-able description for the table metadata."""
+        return {
+            "matrix": [[float(x) for x in row] for row in self.matrix],
+            "method": self.method,
+            "source": self.source,
+            "estimate": self.estimate,
+            **self.details,
+        }
+
+
+def from_scale(
+    metres_per_pixel: float, method: str, source: str, estimate: bool = False, **details: Any
+) -> PixelToWorld:
+    """A pure scale transform (x = s u, y = -s v): what a metres-per-pixel ratio of a nadir camera gives."""
+    if not np.isfinite(metres_per_pixel) or metres_per_pixel <= 0:
+        raise TrajkitError(f"{source}: metres per pixel must be positive, got {metres_per_pixel}")
+    s = float(metres_per_pixel)
+    return PixelToWorld(np.diag([s, -s, 1.0]), method=method, source=source, details=details, estimate=estimate)
+
+
+@dataclass(frozen=True)
+class LandmarkPair:
+    """One measured landmark distance: real metres and the pixel offset between the two landmarks."""
+
+    version: str
+    metres: float
+    pixel_x: float
+    pixel_y: float
+    line: int
+
+
+def read_landmark_table(path: str | Path) -> dict[str, list[LandmarkPair]]:
+    """Parse an `H_SDD.txt`-style tab-separated landmark table into {"hyang_7": [A, B], ...}."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrajkitError(f"{path}: landmark table not found")
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f, delimiter="\t"))
+    if not rows:
+        raise TrajkitError(f"{path}: landmark table is empty")
+    header = [h.strip() for h in rows[0]]
+    need = ["File", "Version", "Meters", "Pixel X", "Pixel Y"]
+    missing = [h for h in need if h not in header]
+    if missing:
+        raise TrajkitError(f"{path}:1: landmark table header lacks column(s) {missing}")
+    idx = {h: header.index(h) for h in need}
+    out: dict[str, list[LandmarkPair]] = {}
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in row):
+            continue
+        if len(row) < len(header):
+            raise TrajkitError(f"{path}:{lineno}: expected {len(header)} tab-separated fields, got {len(row)}")
+        video = Path(row[idx["File"]].strip()).stem
+        try:
+            pair = LandmarkPair(
+                version=row[idx["Version"]].strip(),
+                metres=float(row[idx["Meters"]]),
+                pixel_x=float(row[idx["Pixel X"]]),
+                pixel_y=float(row[idx["Pixel Y"]]),
+                line=lineno,
+            )
+        except ValueError:
+            raise TrajkitError(f"{path}:{lineno}: non-numeric Meters / Pixel X / Pixel Y field") from None
+        out.setdefault(video, []).append(pair)
+    return out
+
+
+def from_landmark_distances(video: str, pairs: list[LandmarkPair], source: str) -> PixelToWorld:
+    """Metres per pixel from measured landmark distances (averaged over A and B), recording their spread."""
+    if not pairs:
+        raise TrajkitError(f"{source}: no landmarks for video {video}")
+    ratios = []
+    for p in pairs:
+        px = float(np.hypot(p.pixel_x, p.pixel_y))
+        if px <= 0 or p.metres <= 0:
+            raise TrajkitError(
+                f"{source}:{p.line}: degenerate landmark {video} {p.version}: "
+                f"{p.metres} m over {px} px (zero distance)"
+            )
+        ratios.append(p.metres / px)
+    r = np.asarray(ratios)
+    scale = float(r.mean())
+    spread = float((r.max() - r.min()) / scale)
+    return from_scale(
+        scale,
+        method="landmark_distances",
+        source=source,
+        video=video,
+        scale_m_per_px=scale,
+        per_landmark=[float(x) for x in r],
+        landmarks=[p.version for p in pairs],
+        spread_rel=spread,
+    )
+
+
+def from_correspondences(
+    path: str | Path, max_reproj_error_m: float = 0.25, ransac_threshold_m: float = 0.2
+) -> PixelToWorld:
+    """Fit a homography to a CSV of >= 4 landmark correspondences (columns u, v, x, y) with RANSAC.
+
+    Refuses collinear or too few points, and a fit whose RMS reprojection error (metres) exceeds the threshold.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TrajkitError(f"{path}: correspondence file not found")
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True, dtype=np.float64)
+    except ValueError as e:
+        raise TrajkitError(f"{path}: cannot parse correspondences ({e})") from None
+    names = data.dtype.names or ()
+    missing = [c for c in ("u", "v", "x", "y") if c not in names]
+    if missing:
+        raise TrajkitError(f"{path}:1: correspondence CSV needs columns u,v,x,y; missing {missing}")
+    data = np.atleast_1d(data)
+    px = np.column_stack([data["u"], data["v"]])
+    world = np.column_stack([data["x"], data["y"]])
+    bad = ~np.isfinite(px).all(1) | ~np.isfinite(world).all(1)
+    if bad.any():
+        raise TrajkitError(f"{path}:{int(np.flatnonzero(bad)[0]) + 2}: non-numeric correspondence")
+    if len(px) < 4:
+        raise TrajkitError(f"{path}: a homography needs at least 4 correspondences, got {len(px)}")
+    for pts, what in ((px, "pixel"), (world, "world")):
+        sv = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
+        if sv[0] == 0 or sv[1] / sv[0] < 1e-6:
+            raise TrajkitError(f"{path}: the {what} landmarks are collinear (or coincide): no homography")
+    H, inliers = cv2.findHomography(px, world, cv2.RANSAC, ransac_threshold_m)
+    if H is None:
+        raise TrajkitError(f"{path}: cv2.findHomography found no homography for these landmarks")
+    proj = cv2.perspectiveTransform(px.reshape(-1, 1, 2), H).reshape(-1, 2)
+    err = np.linalg.norm(proj - world, axis=1)
+    rms = float(np.sqrt(np.mean(err**2)))
+    if rms > max_reproj_error_m:
+        raise TrajkitError(
+            f"{path}: homography reprojection error {rms:.3f} m (RMS over {len(px)} landmarks) exceeds "
+            f"{max_reproj_error_m} m; check the landmarks"
+        )
+    return PixelToWorld(
+        H,
+        method="correspondences",
+        source=str(path),
+        details={
+            "reprojection_rms_m": rms,
+            "reprojection_max_m": float(err.max()),
+            "n_landmarks": int(len(px)),
+            "n_inliers": int(inliers.sum()) if inliers is not None else int(len(px)),
+        },
+    )
+
+
+def from_matrix_file(path: str | Path) -> PixelToWorld:
+    """Read a given 3x3 pixel->world matrix (whitespace or comma separated)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrajkitError(f"{path}: matrix file not found")
+    text = path.read_text().replace(",", " ")
+    try:
+        m = np.array([[float(x) for x in line.split()] for line in text.splitlines() if line.strip()])
+    except ValueError:
+        raise TrajkitError(f"{path}: matrix file holds a non-numeric entry") from None
+    if m.shape != (3, 3):
+        raise TrajkitError(f"{path}: expected a 3x3 matrix, got shape {m.shape}")
+    return PixelToWorld(m, method="matrix", source=str(path))
+
+
+def read_scale_yaml(path: str | Path) -> dict[str, dict[str, float]]:
+    """Parse an `estimated_scales.yaml` fallback ({scene: {videoN: {scale, certainty}}}) into {"hyang_7": {...}}."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise TrajkitError(f"{path}: scale file not found")
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise TrajkitError(f"{path}: not valid YAML ({e})") from None
+    out: dict[str, dict[str, float]] = {}
+    for scene, videos in doc.items():
+        for vid, rec in (videos or {}).items():
+            n = str(vid).removeprefix("video")
+            if isinstance(rec, dict) and "scale" in rec:
+                out[f"{scene}_{n}"] = {"scale": float(rec["scale"]), "certainty": float(rec.get("certainty", 0))}
+    return out

@@ -1,0 +1,1 @@
+"""Metrics, evaluation of trained models and the Table 1 benchmark."""

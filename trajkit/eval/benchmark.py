@@ -1,0 +1,209 @@
+"""`trajkit bench`: train (or load from the cache) every requested zoo model for every horizon, evaluate on the test
+fold, and lay the results out as the paper's Table 1 (one row per model; ADE/FDE per dataset and horizon).
+
+Trained models are cached under `<cache>/<name>-p<pred>-<key>/`, where the key hashes the model's name, its config,
+the training settings, the window spec, the SHA-256 of the data files and of the source of the model's module and of
+trajkit.models.training, so a change of any of them (code included) retrains.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from trajkit.core import markdown
+from trajkit.core.errors import TrajkitError
+from trajkit.core.io import atomic_dir, ensure_writable_dir, write_text_atomic
+from trajkit.eval.evaluation import METRICS, evaluate_model, summarise
+from trajkit.models import registry
+from trajkit.models.base import MODEL_FILE, TrajectoryModel
+from trajkit.models.training import train_config_for
+from trajkit.table.windows import HORIZONS, load_windows, spec_for_horizon, split_windows
+
+QUICK_TEST_WINDOWS = 128
+"""Test windows evaluated per horizon under --quick (a seeded draw); all of them otherwise."""
+
+
+@dataclass
+class BenchConfig:
+    """What `trajkit bench` runs."""
+
+    data: str
+    models: list[str]
+    horizons: list[int] = field(default_factory=lambda: sorted(HORIZONS))
+    quick: bool = False
+    out: str = "out/bench"
+    cache: str | None = None
+    seed: int = 0
+    k: int = 20
+    device: str = "cpu"
+    epochs: int | None = None
+    max_train_windows: int | None = None
+
+
+def parse_models(spec: str) -> list[str]:
+    """'all' (every registered model) or a comma-separated list of registered names."""
+    names = registry.names()
+    if spec.strip().lower() == "all":
+        return names
+    out = [s.strip() for s in spec.split(",") if s.strip()]
+    for n in out:
+        registry.get(n)
+    if not out:
+        raise TrajkitError("--models names no model")
+    return out
+
+
+def parse_horizons(spec: str) -> list[int]:
+    """Comma-separated prediction horizons, each one of the paper's (8, 12, 20)."""
+    try:
+        hs = [int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise TrajkitError(f"--horizons must be integers separated by commas, got {spec!r}") from None
+    for h in hs:
+        spec_for_horizon(h)
+    if not hs:
+        raise TrajkitError("--horizons names no horizon")
+    return hs
+
+
+def code_hash(cls: type) -> str:
+    """SHA-256 of the source files that define how a model class trains: its module, its bases' modules and
+    trajkit.models.training (so a cached model trained by older code is not reused)."""
+    h = hashlib.sha256()
+    mods = {c.__module__ for c in cls.__mro__ if c.__module__.startswith("trajkit")} | {"trajkit.models.training"}
+    for mod in sorted(mods):
+        src = inspect.getsourcefile(sys.modules[mod])
+        h.update(Path(src).read_bytes() if src else mod.encode())
+    return h.hexdigest()
+
+
+def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], spec: dict[str, Any],
+              data_hash: str, code: str = "") -> str:
+    """Hash of everything that determines a trained model."""
+    blob = json.dumps({"name": name, "model": model_cfg, "train": train_cfg, "spec": spec, "data": data_hash,
+                       "code": code}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tuple[TrajectoryModel, dict[str, Any]]:
+    """The trained model of `name` for these splits: from the cache when its key matches, else trained and cached."""
+    sections = registry.load_config(name)
+    tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
+                            max_train_windows=cfg.max_train_windows)
+    spec = asdict(splits.train.spec)
+    cls = registry.get(name)
+    key = cache_key(name, sections["model"], tcfg.identity(), spec, splits.train.data_hash, code_hash(cls))
+    target = cache / f"{name}-p{spec['pred_len']}-{key}"
+    info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "cache_dir": str(target)}
+    if (target / MODEL_FILE).is_file():
+        t0 = time.perf_counter()
+        model = cls.load(target)
+        if hasattr(model, "to"):
+            model.to(cfg.device)
+        info.update(cached=True, fit_s=0.0, load_s=round(time.perf_counter() - t0, 3))
+        return model, info
+    with atomic_dir(target) as tmp:
+        ensure_writable_dir(tmp)
+        model = cls(sections["model"])
+        tcfg.out_dir = str(tmp)  # checkpoint and train_log.jsonl travel with the cached model
+        t0 = time.perf_counter()
+        history = model.fit(splits.train, splits.val, tcfg)
+        info.update(cached=False, fit_s=round(time.perf_counter() - t0, 3), epochs=len(history))
+        wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
+        if wps:
+            info["train_windows_per_s"] = round(sum(wps) / len(wps), 1)
+        model.save(tmp)
+    return model, info
+
+
+def run_bench(cfg: BenchConfig) -> dict[str, Any]:
+    """Train/load and evaluate every model for every horizon; return results, timings and the Table 1 layout."""
+    out = ensure_writable_dir(cfg.out)
+    cache = Path(cfg.cache) if cfg.cache else out / "models"
+    results: list[dict[str, Any]] = []
+    timings: list[dict[str, Any]] = []
+    data_hash = ""
+    for h in cfg.horizons:
+        spec = spec_for_horizon(h)
+        ws = load_windows(cfg.data, spec)
+        data_hash = ws.data_hash
+        splits = split_windows(ws, seed=cfg.seed)
+        test = splits.test.limit(QUICK_TEST_WINDOWS if cfg.quick else None, seed=cfg.seed)
+        if len(test) == 0:
+            raise TrajkitError(f"{cfg.data}: no test-fold windows for horizon {h}")
+        for name in cfg.models:
+            model, info = _train_or_load(name, splits, cfg, cache)
+            t0 = time.perf_counter()
+            recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed)
+            info["eval_s"] = round(time.perf_counter() - t0, 3)
+            info["test_windows"] = len(test)
+            timings.append(info)
+            summ = summarise(recs)
+            for _, r in summ[summ["group"] == "all"].iterrows():
+                results.append({"model": name, "display": model.display_name, "horizon": h,
+                                **{k: r[k] for k in ("dataset", "agents", *METRICS)}})
+    table = table1(results, cfg.models, cfg.horizons)
+    report = {"data": str(cfg.data), "data_hash": data_hash, "quick": cfg.quick, "epochs": cfg.epochs,
+              "max_train_windows": cfg.max_train_windows, "models": cfg.models,
+              "horizons": cfg.horizons, "results": results, "timings": timings}
+    md = table_markdown(table)
+    write_text_atomic(out / "table1.md", md)
+    write_text_atomic(out / "table1.csv", table.to_csv(index=False))
+    write_text_atomic(out / "table1.json", json.dumps(_no_nan(report), indent=2) + "\n")
+    report["markdown"] = md
+    return report
+
+
+def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> pd.DataFrame:
+    """Table 1 layout: one row per model (display name first), ADE and FDE (m) per dataset and horizon."""
+    df = pd.DataFrame(results)
+    datasets = sorted(df["dataset"].unique()) if len(df) else []
+    rows = []
+    for name in models:
+        display = registry.get(name).display_name
+        row: dict[str, Any] = {"Model": display}
+        for ds in datasets:
+            for h in horizons:
+                sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h)]
+                for m in ("ade", "fde"):
+                    row[f"{ds} {h} {m.upper()}"] = float(sel[m].iloc[0]) if len(sel) else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def table_markdown(table: pd.DataFrame) -> str:
+    """The Table 1 DataFrame as Markdown; metres with two decimals, '–' where there is no result."""
+    cols = list(table.columns)
+    rows = ([str(r["Model"])] + ["–" if pd.isna(r[c]) else f"{r[c]:.2f}" for c in cols[1:]]
+            for _, r in table.iterrows())
+    return markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1))
+
+
+def timings_markdown(timings: list[dict[str, Any]]) -> str:
+    """Per model and horizon: cached or trained, fit and evaluation seconds, training windows/s."""
+    rows = ([t["model"], t["horizon"], "yes" if t["cached"] else "no", f"{t.get('fit_s', 0):.2f}", f"{t['eval_s']:.2f}",
+             t.get("train_windows_per_s", "–"), t["test_windows"]] for t in timings)
+    return markdown.table(["model", "horizon", "cached", "fit s", "eval s", "train windows/s", "test windows"], rows,
+                          align=["---", "---:", "---", "---:", "---:", "---:", "---:"], fmt=str)
+
+
+def _no_nan(obj: Any) -> Any:
+    """A copy of `obj` with NaN floats as None, so the JSON is valid."""
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_no_nan(v) for v in obj]
+    if isinstance(obj, float) and obj != obj:
+        return None
+    if hasattr(obj, "item"):
+        return _no_nan(obj.item())
+    return obj

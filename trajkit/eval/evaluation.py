@@ -1,0 +1,87 @@
+"""Evaluate a zoo model on windows: one record per target agent per window, then summaries by dataset, agent type
+and close range (metric definitions in trajkit.eval.metrics, protocol in docs/metrics.md)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from trajkit.core import markdown
+from trajkit.core.progress import progress
+from trajkit.eval import metrics
+from trajkit.models.base import TrajectoryModel
+from trajkit.table.schema import AGENT_TYPES
+from trajkit.table.windows import WindowSet
+
+METRICS = ("ade", "fde", "nll", "min_ade", "min_fde")
+
+
+def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batch_size: int = 128, seed: int = 0
+                   ) -> pd.DataFrame:
+    """Per-target records (dataset, scene, start_frame, agent_id, agent_type, close_range, has_robot, metrics)."""
+    recs: list[pd.DataFrame] = []
+    for bi, batch in enumerate(progress(windows.batches(batch_size), desc=f"evaluate {model.name}",
+                                        total=windows.n_batches(batch_size))):
+        obs = batch.obs_len
+        with torch.no_grad():
+            pred = model.predict(batch)
+            samples = model.sample(batch, k, seed=seed + bi) if k > 0 else None
+        params = pred.params.detach().cpu().float()
+        sel = batch.target
+        gt = batch.pos[:, :, obs:][sel]
+        fmask = batch.mask[:, :, obs:][sel]
+        row: dict[str, Any] = {
+            "ade": metrics.ade(params[..., :2][sel], gt, fmask),
+            "fde": metrics.fde(params[..., :2][sel], gt, fmask),
+            "nll": metrics.nll(params[sel], gt, fmask),
+        }
+        if samples is not None:
+            s = samples.detach().cpu().float()[:, sel]
+            row["min_ade"] = metrics.min_ade(s, gt, fmask)
+            row["min_fde"] = metrics.min_fde(s, gt, fmask)
+        close = metrics.close_range(batch.pos[:, :, obs - 1], batch.robot_pos[:, obs - 1], batch.has_robot)
+        b_idx, _ = torch.nonzero(sel, as_tuple=True)
+        b_np = b_idx.numpy()
+        df = pd.DataFrame({k_: v.numpy().astype(np.float64) for k_, v in row.items()})
+        df.insert(0, "dataset", np.asarray(batch.dataset, dtype=object)[b_np])
+        df.insert(1, "scene", np.asarray(batch.scene, dtype=object)[b_np])
+        df.insert(2, "start_frame", batch.start_frame.numpy()[b_np])
+        df.insert(3, "agent_id", batch.agent_id[sel].numpy())
+        df.insert(4, "agent_type", np.asarray(AGENT_TYPES, dtype=object)[batch.types[sel].numpy()])
+        df.insert(5, "has_robot", batch.has_robot[b_idx].numpy())
+        df.insert(6, "close_range", close[sel].numpy())
+        recs.append(df)
+    out = pd.concat(recs, ignore_index=True) if recs else pd.DataFrame(columns=["dataset", *METRICS])
+    for m in METRICS:
+        if m not in out:
+            out[m] = np.nan
+    return out
+
+
+def summarise(records: pd.DataFrame) -> pd.DataFrame:
+    """Mean of each metric per dataset: overall, per agent type, and for close-range agents (rows `group`)."""
+    parts = []
+    for ds, g in records.groupby("dataset", sort=True):
+        parts.append(_row(ds, "all", g))
+        for t, gt in g.groupby("agent_type", sort=True):
+            parts.append(_row(ds, f"type={t}", gt))
+        if g["has_robot"].any():
+            parts.append(_row(ds, "close-range", g[g["close_range"]]))
+    return pd.DataFrame(parts)
+
+
+def _row(dataset: str, group: str, g: pd.DataFrame) -> dict[str, Any]:
+    """One summary row: counts and nan-means of the metrics."""
+    out: dict[str, Any] = {"dataset": dataset, "group": group, "agents": int(len(g))}
+    for m in METRICS:
+        v = g[m].to_numpy(np.float64)
+        out[m] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+    return out
+
+
+def markdown_table(df: pd.DataFrame, floatfmt: str = "{:.3f}") -> str:
+    """A DataFrame as a GitHub Markdown table (floats formatted with `floatfmt`)."""
+    return markdown.table(df.columns, (r.tolist() for _, r in df.iterrows()), fmt=lambda v: markdown.cell(v, floatfmt))

@@ -1,0 +1,84 @@
+"""The fused C++ kernels (fused_rollout.cpp): ResponseRNN's and Social-LSTM's whole roll-out in one call, and an
+LSTM cell with its own backward for training.
+
+Built on first use with torch's C++ extension loader (g++ and ninja; cached under TORCH_EXTENSIONS_DIR, by default
+~/.cache/torch_extensions, rebuilt when the source changes); `make setup` builds them once. The roll-outs serve
+predictions on the CPU in float32 without autograd (`applies`), the cell ResponseRNN's training on the CPU
+(`cell_applies`); other devices, and machines where the build fails, use the torch path, which computes the same
+numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+
+SOURCE = Path(__file__).with_name("fused_rollout.cpp")
+_state: dict[str, Any] = {}
+
+
+def enabled() -> bool:
+    """Whether the fused kernels may be used (TRAJKIT_FUSED is not '0')."""
+    return os.environ.get("TRAJKIT_FUSED", "1") != "0"
+
+
+FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-mrecip=all", "-fopenmp"]
+"""Compiler flags: built for this machine's CPU (the build is cached per CPU model, see `_name`)."""
+
+
+def _name() -> str:
+    """The extension's name: one build per source and CPU feature set (a shared home directory may be mounted on
+    machines with different instruction sets, and the build uses -march=native)."""
+    try:
+        flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+    except OSError:
+        flags = platform.processor()
+    return "trajkit_fused_" + hashlib.sha1(flags.encode()).hexdigest()[:8]
+
+
+def _build() -> Any:
+    from torch.utils import cpp_extension
+
+    if shutil.which("ninja") is None:  # the ninja wheel's binary, when the venv's bin is not on PATH
+        import ninja
+
+        os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
+    cpp_extension.load(name=_name(), sources=[str(SOURCE)], is_python_module=False, verbose=False,
+                       extra_cflags=FLAGS, extra_ldflags=["-fopenmp"])
+    return torch.ops.trajkit
+
+
+def ops() -> Any | None:
+    """torch.ops.trajkit with the fused kernels, building them on first use; None when disabled or the build failed
+    (warned once, with the reason)."""
+    if not enabled():
+        return None
+    if "ops" not in _state:
+        try:
+            _state["ops"] = _build()
+        except Exception as exc:  # no compiler, no ninja, a failed build: the torch path still works
+            _state["ops"] = None
+            warnings.warn(f"trajkit: fused C++ kernels unavailable, using the torch path ({exc})", stacklevel=2)
+    return _state["ops"]
+
+
+def cell_applies(x: torch.Tensor) -> bool:
+    """Whether the fused LSTM cell (it has a backward, so autograd may be on) may run on `x`: CPU, float32, kernels
+    available."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and ops() is not None
+
+
+def applies(x: torch.Tensor) -> bool:
+    """Whether a fused roll-out (no backward) may run on `x`: as `cell_applies`, with autograd off."""
+    return not torch.is_grad_enabled() and cell_applies(x)
+
+
+if __name__ == "__main__":  # `python -m trajkit.models.kernels.fused`: build now (make setup)
+    print("trajkit fused kernels:", "ready" if ops() is not None else "unavailable (torch path)")

@@ -1,0 +1,87 @@
+"""The model registry: models found by name (`zoo.get("red")`), after torchvision's model registry."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from trajkit.core import resources
+from trajkit.core.errors import TrajkitError
+from trajkit.core.io import read_toml
+from trajkit.models.base import TrajectoryModel, read_model_meta
+
+M = TypeVar("M", bound=type[TrajectoryModel])
+_REGISTRY: dict[str, type[TrajectoryModel]] = {}
+
+
+def register(name: str) -> Callable[[M], M]:
+    """Class decorator: register a TrajectoryModel subclass under `name`."""
+
+    def deco(cls: M) -> M:
+        if name in _REGISTRY and _REGISTRY[name] is not cls:
+            raise ValueError(f"model name {name!r} registered twice")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+BUILTIN = ("ctrv", "red", "response_rnn", "social_lstm")
+"""The built-in model modules of trajkit.models, imported on first look-up so that they register themselves (by
+importlib, not an import statement: the models import this registry, not the other way round)."""
+
+
+def _load_builtin() -> None:
+    """Import the built-in model modules so that they register themselves."""
+    for mod in BUILTIN:
+        importlib.import_module(f"trajkit.models.{mod}")
+
+
+def names() -> list[str]:
+    """Registered model names, in registration order."""
+    _load_builtin()
+    return list(_REGISTRY)
+
+
+def get(name: str) -> type[TrajectoryModel]:
+    """The model class registered as `name`; an unknown name is an error listing the known ones."""
+    _load_builtin()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise TrajkitError(f"unknown model {name!r}; known: {', '.join(_REGISTRY) or '(none)'}") from None
+
+
+CONFIG_SECTIONS = ("model", "train", "quick")
+
+
+def config_path(name: str) -> Path:
+    """Path of the packaged zoo config of model `name` (zoo/<name>.toml, installed as trajkit.zoo); an error when
+    it is missing."""
+    return resources.packaged("zoo", name)
+
+
+def card_path(name: str) -> Path:
+    """Path of the packaged model card of model `name` (zoo/<name>.md)."""
+    return resources.packaged("zoo", name, ".md")
+
+
+def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
+    --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing)."""
+    get(name)
+    p = Path(path) if path is not None else config_path(name)
+    raw = read_toml(p, "config file")
+    unknown = sorted(set(raw) - set(CONFIG_SECTIONS))
+    if unknown:
+        raise TrajkitError(f"{p}: unknown section(s) {unknown}; known: {', '.join(CONFIG_SECTIONS)}")
+    return {s: dict(raw.get(s, {})) for s in CONFIG_SECTIONS}
+
+
+def load(directory: str | Path, expect_name: str | None = None) -> TrajectoryModel:
+    """Load the trained model in `directory`, whichever registered model wrote it (or refuse one not `expect_name`)."""
+    meta = read_model_meta(directory, expect_name=expect_name)
+    return get(meta["name"]).load(directory)

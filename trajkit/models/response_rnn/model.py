@@ -1,0 +1,277 @@
+"""ResponseRNN as zoo models (RRNN-Vel, RRNN-Pos): roll-outs, the teacher-forced loss and the model
+classes. ResponseRNN (Eiffert & Sukkarieh): a structural RNN over a spatio-temporal graph with attention, whose input
+includes the robot's next planned position, so it predicts how agents respond to the robot's motion.
+
+Graph per window: a node per non-controlled agent; spatial edges v -> w between every pair of non-controlled agents
+(both directions) and v -> robot; a temporal edge per node. Parameters are shared by type: one node RNN per agent
+type, one edge RNN per ordered type pair (the controlled agent is its own type, `robot`), one temporal edge RNN per
+agent type. All edges of all type pairs of the whole batch go through one grouped LSTM call per time step
+(trajkit.models.kernels.grouped); attention is a masked batched operation; the only Python loop is over time steps.
+
+Conventions (documented in zoo/response_rnn_*.md):
+- Positions are standardised with the training table's statistics; the Prediction is in metres.
+- Node features x_v^t: the standardised position. The robot's node feature at step t is its next planned position
+  R^{t+1}, during observation and prediction alike.
+- Spatial edge input: x_w^t - x_v^t; temporal edge input: x_v^t - x_v^{t-1} (zero when the node was absent at t-1).
+- A node/edge is active at step t when its agents are present (and, with `radius`, closer than `radius` metres);
+  an inactive one keeps its state (states start at zero). During prediction the nodes and edges active at the last
+  observed step persist.
+- Agent types never seen in training use the node/edge RNNs of `fallback_type` (the most frequent training type).
+"""
+
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from trajkit.core.errors import TrajkitError
+from trajkit.models import registry
+from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, default_params, draw, params_from_raw
+from trajkit.models.motion import displacement_scale
+from trajkit.models.response_rnn.graph import GraphInputs, batch_graph, node_index, type_lookup
+from trajkit.models.response_rnn.net import ResponseRNNNet
+from trajkit.table.batch import Batch, Prediction, min_target_steps, repeat_batch, slice_batch, window_chunks
+from trajkit.table.schema import AGENT_TYPES
+
+
+def shared_start(net: ResponseRNNNet, batch: Batch, k: int, gi_k: GraphInputs, **graph_kw: Any
+                 ) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """The states after the observed steps for `repeat_batch(batch, k)` (whose graph inputs are `gi_k`), computed
+    once on `batch` and copied to the k copies' rows: the observation is the same for every sample."""
+    obs = batch.obs_len
+    gi = batch_graph(batch, steps=obs, impl=net.impl, n_types=net.n_types, **graph_kw)
+    gi.run(net, outputs_from=obs - 1, keep_state=True)
+    (h_e, c_e, h_n, c_n), out = net.last_state
+    p1, pk = gi.plan, gi_k.plan
+    s1 = p1.n_slots
+    dev = h_e.device
+
+    def orig(slot: torch.Tensor) -> torch.Tensor:  # a copy's slot -> the original slot (trash -> trash)
+        return torch.where(slot == pk.n_slots, torch.full_like(slot, s1), slot % s1)
+
+    row_of_slot = torch.zeros(s1 + 1, dtype=torch.long, device=dev)
+    real_n = p1.node.real.nonzero().squeeze(1)
+    row_of_slot[p1.node_slot[real_n]] = real_n
+    node_map = torch.where(pk.node.real, row_of_slot[orig(pk.node_slot)], 0)
+    real_b = p1.bank.real.nonzero().squeeze(1)
+    keys = p1.slot_a[real_b] * (s1 + 1) + p1.slot_b[real_b]
+    order = torch.argsort(keys)
+    keys_k = orig(pk.slot_a) * (s1 + 1) + orig(pk.slot_b)
+    pos_k = torch.searchsorted(keys[order], keys_k).clamp(max=max(len(keys) - 1, 0))
+    bank_map = torch.where(pk.bank.real, real_b[order][pos_k] if len(keys) else torch.zeros_like(pos_k), 0)
+    return [h_e[bank_map], c_e[bank_map], h_n[node_map], c_n[node_map]], out[node_map]
+
+
+def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
+            radius: float | None = None, zero_robot: bool = False, vscale: torch.Tensor | None = None,
+            sample: bool = False, generator: torch.Generator | None = None, shared: tuple[Batch, int] | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Predict batch.pred_len steps from the observed steps and the robot's plan: (Prediction params [B, N, P, 5]
+    in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`).
+    vscale [2]: the velocity unit in standardised units (RRNN-Vel outputs are in it)."""
+    obs, pred = batch.obs_len, batch.pred_len
+    b, n = batch.types.shape
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale)
+    start = None
+    if shared is not None:  # batch = repeat_batch(shared[0], shared[1]): run the observed steps once
+        start = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std, radius=radius,
+                             zero_robot=zero_robot, vscale=vscale)
+    vscale = gi.vscale
+    robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
+    raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, outputs_from=obs - 1, sample=sample,
+                      generator=generator, start=start)
+    rows, wb, wi = node_index(gi.plan)
+    p = params_from_raw(raw[:, rows])  # [P, Nn, 5] standardised
+    fed = fed[:, rows]
+    last_obs = (batch.pos[wb, wi, obs - 1] - mean) / std  # [Nn, 2]
+    final = draw(p[-1], generator) if sample else p[-1, :, :2]
+    if net.incremental:  # outputs are steps (velocity units) from the previous, fed-back position
+        before = torch.cat([last_obs[None], fed], dim=0)  # [P, Nn, 2] the position each step starts from
+        final = before[-1] + final * vscale
+        if net.residual:  # RRNN-Pos: the Gaussians of the positions themselves
+            p = torch.cat([torch.addcmul(before, p[..., :2], vscale), p[..., 2:4] * vscale, p[..., 4:]], dim=-1)
+    path = torch.cat([fed, final[None]], dim=0)  # [P, Nn, 2] standardised
+    p = p.transpose(0, 1)  # [Nn, P, 5]
+    if net.velocity:  # one-step displacement Gaussians -> Gaussians of the position (covariances add)
+        unit = vscale * std  # metres per velocity unit
+        cov = cumulative_gaussian(p[..., :2] * unit, p[..., 2:4] * unit, p[..., 4])
+        params_m = torch.cat([path.transpose(0, 1) * std + mean, cov[..., 2:]], dim=-1)
+    else:
+        sig = p[..., 2:4] * std
+        params_m = torch.cat([p[..., :2] * std + mean, sig, p[..., 4:5]], dim=-1)
+    out = default_params(b, n, pred, batch.pos)
+    out[wb, wi] = params_m
+    traj = torch.zeros(b, n, pred, 2, dtype=batch.pos.dtype, device=batch.pos.device)
+    traj[wb, wi] = (path * std + mean).transpose(0, 1)
+    # agents not present at the last observed step are not predicted (they keep the defaults)
+    gone = ~batch.mask[:, :, obs - 1]
+    out[gone] = default_params(1, 1, pred, batch.pos)[0, 0]
+    traj[gone] = 0
+    return out, traj
+
+
+def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
+                        std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
+                        vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
+                        hz: float = 15.0) -> torch.Tensor:
+    """Training loss: each step t of the window predicts step t+1 from the true positions up to t (teacher forcing).
+
+    NLL of positions (RRNN-Pos) or of displacements weighted by alpha = 1 above `slow_speed` m/s and `slow_weight`
+    below (RRNN-Vel); only agents present in at least 50% of the observed steps count.
+    """
+    t = batch.pos.shape[2]
+    gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot, net.impl, vscale)
+    raw, _ = gi.run(net)  # [T-1, Rn, 5]
+    rows, wb, wi = node_index(gi.plan)
+    p = params_from_raw(raw[:, rows])
+    x_m = batch.pos[wb, wi].transpose(0, 1)  # [T, Nn, 2]
+    present = batch.mask[wb, wi].transpose(0, 1)  # [T, Nn]
+    counted = batch.mask[wb, wi, : batch.obs_len].sum(dim=1) >= min_target_steps(batch.obs_len)  # [Nn]
+    valid = present[:-1] & present[1:] & counted[None]
+    x = (x_m - mean) / std
+    # outputs that are steps (RRNN-Vel, residual RRNN-Pos) are scored on the step in velocity units; for the residual
+    # form that is the position NLL up to a constant
+    nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale if net.incremental else x[1:])
+    if net.velocity:
+        speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * hz
+        weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
+    else:
+        weight = valid.to(p.dtype)
+    return (nll * weight).sum() / valid.sum().clamp(min=1)
+
+
+# --- the zoo models ------------------------------------------------------------------------------------------
+
+
+def training_types(train: Any, max_windows: int = 20000) -> dict[str, int]:
+    """Row counts of the non-controlled agent types in (up to `max_windows` of) the training windows."""
+    sub = train.limit(max_windows, seed=0)
+    rows = sub.rows
+    lengths = sub.row_end - sub.row_start
+    if not len(lengths) or int(lengths.sum()) == 0:
+        return {}
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    ridx = np.arange(int(lengths.sum()), dtype=np.int64) - first + np.repeat(sub.row_start, lengths)
+    t = rows.types[ridx][~rows.controlled[ridx]]
+    counts = np.bincount(t, minlength=len(AGENT_TYPES))
+    return {AGENT_TYPES[i]: int(c) for i, c in enumerate(counts) if c > 0}
+
+
+MAX_EDGES_PER_PASS = 60000
+"""Prediction and sampling split a batch into passes of at most about this many edges (bounded memory)."""
+
+class _ResponseRNNModel(TorchTrajectoryModel):
+    """ResponseRNN as a zoo model; subclasses fix the output variant (positions or velocities)."""
+
+    velocity: ClassVar[bool] = False
+    default_config: ClassVar[dict[str, Any]] = {
+        "embed": 64,  # ReLU embeddings of edge inputs and node inputs
+        "edge_hidden": 128,  # edge LSTM size
+        "node_hidden": 64,  # node LSTM size
+        "att_dim": 64,  # attention dimension d_e
+        "radius": 0.0,  # spatial edges only between agents closer than this (metres); 0 = every pair
+        "types": [],  # node types (schema names); [] = the types of the training windows
+        "fallback_type": "",  # type used for unseen types; "" = the most frequent training type
+        "zero_robot": False,  # ablation: the robot's planned-position input is zeroed (edges to it get 0 offsets)
+        "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
+        "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
+        "residual": True,  # RRNN-Pos: the mean is the current position + the output (False: absolute positions)
+        "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
+        "slow_weight": 0.2,  # ... weigh this much
+    }
+
+    def _types(self) -> tuple[list[str], str]:
+        types = list(self.config["types"]) or list(self.extra.get("types", [])) or ["pedestrian"]
+        unknown = [t for t in types if t not in AGENT_TYPES]
+        if unknown:
+            raise TrajkitError(f"model {self.name!r}: unknown agent type(s) {unknown}; known: {', '.join(AGENT_TYPES)}")
+        fb = self.config["fallback_type"] or self.extra.get("fallback_type") or types[0]
+        if fb not in types:
+            raise TrajkitError(f"model {self.name!r}: fallback_type {fb!r} is not one of its types {types}")
+        return types, fb
+
+    def build(self) -> torch.nn.Module:
+        types, fb = self._types()
+        self._lookup = type_lookup(types, fb)
+        c = self.config
+        return ResponseRNNNet(len(types), int(c["embed"]), int(c["edge_hidden"]), int(c["node_hidden"]),
+                              int(c["att_dim"]), velocity=self.velocity, impl=str(c["impl"]),
+                              residual=bool(c["residual"]), fused=bool(c["fused"]))
+
+    def prepare(self, train: Any) -> None:
+        """Take the node types (and the fallback for unseen ones) from the training windows; rebuild the network."""
+        counts = training_types(train)
+        if not self.config["types"]:
+            self.extra["types"] = [t for t in AGENT_TYPES if t in counts] or ["pedestrian"]
+        types = list(self.config["types"]) or self.extra["types"]
+        seen = {t: counts.get(t, 0) for t in types}
+        self.extra["fallback_type"] = max(seen, key=lambda t: (seen[t], -types.index(t)))
+        self.extra["type_counts"] = counts
+        self.extra["motion_std"] = displacement_scale(train)
+        self.net = self.build()
+        self.net.to(self.device)
+
+    def load_state(self, state: dict[str, torch.Tensor], source: str) -> None:
+        self.net = self.build()  # the types live in `extra`, which load sets before the weights
+        self.net.to(self.device)
+        super().load_state(state, source)
+
+    @property
+    def _radius(self) -> float | None:
+        r = float(self.config["radius"])
+        return r if r > 0 else None
+
+    def _args(self) -> dict[str, Any]:
+        motion = torch.tensor(self.extra.get("motion_std", self.stats["std"]), dtype=torch.float32, device=self.device)
+        return {"lookup": self._lookup, "mean": self.mean_t, "std": self.std_t, "radius": self._radius,
+                "vscale": motion / self.std_t,
+                "zero_robot": bool(self.config["zero_robot"])}
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """Teacher-forced NLL over every step of the window (see teacher_forced_loss)."""
+        return teacher_forced_loss(self.net, batch, **self._args(), slow_speed=float(self.config["slow_speed"]),
+                                   slow_weight=float(self.config["slow_weight"]))
+
+    @torch.inference_mode()
+    def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
+        """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
+        self.eval_mode()
+        batch = batch.to(self.device).with_robot_future(robot_future)
+        parts = [rollout(self.net, slice_batch(batch, sl), **self._args())[0]
+                 for sl in window_chunks(batch, MAX_EDGES_PER_PASS)]
+        return Prediction(params=torch.cat(parts, dim=0))
+
+    @torch.inference_mode()
+    def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
+               ) -> torch.Tensor:
+        """k roll-outs per window, each feeding back a draw from the predicted Gaussian: [k, B, N, P, 2] metres."""
+        self.eval_mode()
+        batch = batch.to(self.device).with_robot_future(robot_future)
+        g = torch.Generator().manual_seed(seed)
+        parts = []
+        for sl in window_chunks(batch, max(MAX_EDGES_PER_PASS // max(k, 1), 1)):
+            sub = slice_batch(batch, sl)
+            _, traj = rollout(self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g,
+                              shared=(sub, k))
+            parts.append(traj.view(k, sub.size, *traj.shape[1:]))
+        return torch.cat(parts, dim=1)
+
+
+@registry.register("rrnn_vel")
+class RRNNVel(_ResponseRNNModel):
+    """ResponseRNN predicting velocities (per-step displacements); speed-weighted NLL."""
+
+    display_name = "RRNN-Vel"
+    velocity = True
+
+
+@registry.register("rrnn_pos")
+class RRNNPos(_ResponseRNNModel):
+    """ResponseRNN predicting positions; NLL of positions."""
+
+    display_name = "RRNN-Pos"
+    velocity = False

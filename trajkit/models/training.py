@@ -1,0 +1,190 @@
+"""The generic training loop for torch zoo models: Adam, gradient-norm clipping, early stopping, checkpoints, resume.
+
+Paper settings by default (Adam, learning rate 0.003, global gradient-norm clipping at 10). Seeded and deterministic
+on CPU: batch order comes from numpy Generator(seed + epoch), weights from torch.manual_seed(seed). With `out_dir`,
+a checkpoint is written atomically after every epoch (`checkpoint.pt`) and every epoch is a line of `train_log.jsonl`;
+`resume=True` continues from the checkpoint, refusing one of another model, config or horizon.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import torch
+
+from trajkit.core.errors import TrajkitError
+from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
+from trajkit.core.progress import progress
+
+if TYPE_CHECKING:
+    from trajkit.table.windows import WindowSet
+
+
+
+class Trainable(Protocol):
+    """What the loop needs of a model (trajkit.models.base.TorchTrajectoryModel provides it)."""
+
+    name: str
+    net: torch.nn.Module
+    device: torch.device
+    extra: dict[str, Any]
+
+    def loss(self, batch: Any) -> torch.Tensor: ...
+
+    def identity(self) -> dict[str, Any]: ...
+
+    def load_state(self, state: dict[str, torch.Tensor], source: str) -> None: ...
+
+
+CHECKPOINT_FILE = "checkpoint.pt"
+LOG_FILE = "train_log.jsonl"
+
+
+@dataclass
+class TrainConfig:
+    """Training settings (the `[train]` table of a zoo config)."""
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 3e-3
+    clip_norm: float = 10.0
+    patience: int = 5
+    seed: int = 0
+    device: str = "cpu"
+    max_train_windows: int | None = None
+    max_val_windows: int | None = None
+    out_dir: str | None = None
+    resume: bool = False
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, source: str = "train config") -> TrainConfig:
+        """A TrainConfig from a dict; an unknown key is an error naming `source`."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise TrajkitError(f"{source}: unknown training key(s) {unknown}; known: {', '.join(sorted(known))}")
+        return cls(**d)
+
+    def identity(self) -> dict[str, Any]:
+        """The settings that change the trained weights (not where they are written)."""
+        d = asdict(self)
+        for k in ("out_dir", "resume", "device"):
+            d.pop(k)
+        return d
+
+    def resume_identity(self) -> dict[str, Any]:
+        """The settings a resumed run must share with its checkpoint (epochs and patience may grow)."""
+        d = self.identity()
+        for k in ("epochs", "patience"):
+            d.pop(k)
+        return d
+
+
+def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: int,
+               opt: torch.optim.Optimizer | None) -> tuple[float, int]:
+    """One pass over `windows`; trains when `opt` is given, else evaluates. Returns (mean loss, windows seen)."""
+    training = opt is not None
+    model.net.train(training)
+    total, n = 0.0, 0
+    batches = windows.batches(cfg.batch_size, shuffle=training, seed=cfg.seed + epoch)
+    desc = f"epoch {epoch + 1}/{cfg.epochs} {'train' if training else 'val'}"
+    bar = progress(batches, desc=desc, total=windows.n_batches(cfg.batch_size))
+    with torch.set_grad_enabled(training):
+        for batch in bar:
+            batch = batch.to(model.device)
+            loss = model.loss(batch)
+            if not torch.isfinite(loss):
+                raise TrajkitError(f"training of {model.name!r} diverged: loss {loss.item()} at epoch {epoch + 1}")
+            if training:
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.net.parameters(), cfg.clip_norm)
+                opt.step()
+            total += float(loss.detach()) * batch.size
+            n += batch.size
+            if hasattr(bar, "set_postfix"):
+                bar.set_postfix(loss=f"{total / n:.4f}")
+    return (total / n if n else float("nan")), n
+
+
+def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainConfig
+                ) -> list[dict[str, Any]]:
+    """Train `model.net` with `model.loss`; keep the weights of the best validation epoch. Returns the history."""
+    if len(train) == 0:
+        raise TrajkitError("no training windows")
+    train = train.limit(cfg.max_train_windows, seed=cfg.seed)
+    val = val.limit(cfg.max_val_windows, seed=cfg.seed + 1)
+    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
+    history: list[dict[str, Any]] = []
+    best_val, best_state, bad_epochs, start_epoch = float("inf"), None, 0, 0
+    out = ensure_writable_dir(cfg.out_dir) if cfg.out_dir else None
+    ident = {**model.identity(), "train": cfg.resume_identity(), "data_hash": train.data_hash}
+    if out is not None and cfg.resume and (out / CHECKPOINT_FILE).is_file():
+        ck = torch.load(out / CHECKPOINT_FILE, map_location="cpu", weights_only=False)
+        if ck.get("identity") != json.loads(json.dumps(ident)):
+            raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint is of another model, config, horizon or data "
+                               f"({ck.get('identity', {}).get('name')!r}, {ck.get('identity', {}).get('config')}); "
+                               "use another --out or drop --resume")
+        model.load_state(ck["net"], str(out / CHECKPOINT_FILE))
+        model.net.to(model.device)
+        opt.load_state_dict(ck["opt"])
+        history, best_val, bad_epochs = ck["history"], ck["best_val"], ck["bad_epochs"]
+        best_state, start_epoch = ck["best_state"], ck["epoch"] + 1
+        model.extra = ck.get("extra", model.extra)
+        torch.set_rng_state(ck["torch_rng"])
+    for epoch in range(start_epoch, cfg.epochs):
+        if bad_epochs >= cfg.patience:
+            break
+        t0 = time.perf_counter()
+        train_loss, n_train = _run_epoch(model, train, cfg, epoch, opt)
+        dt = time.perf_counter() - t0
+        val_loss, n_val = _run_epoch(model, val, cfg, epoch, None) if len(val) else (train_loss, 0)
+        improved = val_loss < best_val
+        if improved:
+            best_val, bad_epochs = val_loss, 0
+            best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.net.state_dict().items()})
+        else:
+            bad_epochs += 1
+        history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, "best": improved,
+                        "train_windows": n_train, "val_windows": n_val, "train_s": round(dt, 4),
+                        "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
+        if out is not None:
+            with atomic_path(out / CHECKPOINT_FILE) as tmp:
+                torch.save({"identity": ident, "epoch": epoch, "net": model.net.state_dict(),
+                            "opt": opt.state_dict(), "history": history, "best_val": best_val,
+                            "bad_epochs": bad_epochs, "best_state": best_state, "extra": model.extra,
+                            "torch_rng": torch.get_rng_state()}, tmp)
+            write_text_atomic(out / LOG_FILE, "".join(json.dumps(h) + "\n" for h in history))
+    if best_state is not None:
+        model.net.load_state_dict(best_state)
+        model.net.to(model.device)
+    model.net.eval()
+    return history
+
+
+def read_log(out_dir: str | Path) -> list[dict[str, Any]]:
+    """The epochs recorded in `out_dir/train_log.jsonl`."""
+    path = Path(out_dir) / LOG_FILE
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def train_config_for(name: str, sections: dict[str, dict[str, Any]], quick: bool = False,
+                     **overrides: Any) -> TrainConfig:
+    """The TrainConfig of model `name` from its zoo config sections: [train], then [quick] when `quick`, then
+    `overrides` (those that are not None)."""
+    d = dict(sections.get("train", {}))
+    if quick:
+        d.update(QUICK_TRAIN)
+        d.update(sections.get("quick", {}))
+    d.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig.from_dict(d, source=f"zoo config of {name!r}")
+
+
+QUICK_TRAIN: dict[str, Any] = {"epochs": 2, "max_train_windows": 1024, "max_val_windows": 256, "patience": 2}
+"""The bench --quick preset (small, still real training); a model's zoo config [quick] section overrides it."""

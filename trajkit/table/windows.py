@@ -1,0 +1,432 @@
+"""Windows from canonical track tables: `obs_len + pred_len` consecutive 15 Hz steps of one scene, inside one fold.
+
+Data flow: TrackTable(s) -> `build_windows` (vectorised, per scene) -> `WindowSet` -> `split_windows` (test fold from
+the table metadata; the other folds split 80/20 train/val by a seeded permutation) -> `WindowSet.batches()` ->
+`trajkit.table.batch.Batch`. Rows are kept once, in one set of flat arrays; a window is a row range, and a batch
+gathers its rows with numpy indexing (no Python loop over rows). A window never spans a frame at which its scene has no rows
+(the SDD pipeline drops whole frames in which excluded types appear, so an empty frame is a break).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from trajkit.core.errors import TrajkitError
+from trajkit.table.batch import TARGET_MIN_OBS_FRACTION, Batch, target_rule
+from trajkit.table.schema import AGENT_TYPES, GRID_HZ, TrackTable, read_tables
+
+HORIZONS: dict[int, int] = {8: 12, 12: 20, 20: 32}
+"""The paper's horizon pairs, pred_len -> obs_len (0.53/0.8/1.33 s predicted from 0.8/1.33/2.13 s observed)."""
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Which windows to cut: lengths in 15 Hz steps, and the stride between window starts (in frames)."""
+
+    obs_len: int
+    pred_len: int
+    stride: int = 1
+
+    @property
+    def total(self) -> int:
+        """Steps per window, obs_len + pred_len."""
+        return self.obs_len + self.pred_len
+
+    def check(self) -> None:
+        """Refuse lengths that cannot give windows."""
+        if self.obs_len < 2:
+            raise TrajkitError(f"obs_len must be at least 2 steps, got {self.obs_len}")
+        if self.pred_len < 1:
+            raise TrajkitError(f"pred_len must be at least 1 step, got {self.pred_len}")
+        if self.stride < 1:
+            raise TrajkitError(f"stride must be at least 1 frame, got {self.stride}")
+
+
+def spec_for_horizon(pred_len: int, stride: int = 1) -> WindowSpec:
+    """The paper's WindowSpec for a prediction horizon of 8, 12 or 20 steps."""
+    if pred_len not in HORIZONS:
+        raise TrajkitError(f"horizon {pred_len} is not one of the paper's ({', '.join(map(str, HORIZONS))})")
+    return WindowSpec(obs_len=HORIZONS[pred_len], pred_len=pred_len, stride=stride)
+
+
+@dataclass
+class _Rows:
+    """All rows of all tables, sorted by (scene code, frame, agent_id), as flat numpy arrays."""
+
+    scene: np.ndarray  # int32 scene code (index into scene_names)
+    frame: np.ndarray  # int64
+    agent: np.ndarray  # int64 global agent code (unique over tables and scenes)
+    controlled: np.ndarray  # bool
+    types: np.ndarray  # int64 index into AGENT_TYPES
+    xy: np.ndarray  # float32 [R, 2] metres
+    fold: np.ndarray  # int8
+    scene_names: list[str]
+    scene_dataset: list[str]
+    scene_test_fold: np.ndarray  # int per scene code
+
+    @property
+    def n_agent_codes(self) -> int:
+        """Number of global agent codes (codes are 0..n-1), cached."""
+        if not hasattr(self, "_n_codes"):
+            self._n_codes = int(self.agent.max()) + 1 if len(self.agent) else 1
+        return self._n_codes
+
+
+@dataclass
+class WindowSet:
+    """A set of windows over shared rows; yields Batch objects. Cheap to subset (rows are shared, not copied)."""
+
+    rows: _Rows
+    spec: WindowSpec
+    row_start: np.ndarray  # int64 [W] first row of the window
+    row_end: np.ndarray  # int64 [W] one past the last row
+    start_frame: np.ndarray  # int64 [W]
+    scene: np.ndarray  # int32 [W] scene code
+    fold: np.ndarray  # int8 [W]
+    n_agents: np.ndarray  # int32 [W] non-controlled agents present in the observed steps
+    mean: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    std: np.ndarray = field(default_factory=lambda: np.ones(2))
+    data_hash: str = ""
+    filter_report: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(len(self.row_start))
+
+    @property
+    def stats(self) -> dict[str, list[float]]:
+        """Standardisation statistics of the tables (fitted on their non-test folds), metres."""
+        return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
+
+    @property
+    def datasets(self) -> list[str]:
+        """Dataset names present, sorted."""
+        return sorted({self.rows.scene_dataset[s] for s in np.unique(self.scene)})
+
+    def subset(self, idx: np.ndarray) -> WindowSet:
+        """The windows at positions `idx` (a view on the same rows)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        return WindowSet(
+            rows=self.rows,
+            spec=self.spec,
+            row_start=self.row_start[idx],
+            row_end=self.row_end[idx],
+            start_frame=self.start_frame[idx],
+            scene=self.scene[idx],
+            fold=self.fold[idx],
+            n_agents=self.n_agents[idx],
+            mean=self.mean,
+            std=self.std,
+            data_hash=self.data_hash,
+            filter_report=dict(self.filter_report),
+        )
+
+    def where_dataset(self, dataset: str) -> WindowSet:
+        """The windows of one dataset."""
+        names = np.asarray(self.rows.scene_dataset, dtype=object)
+        return self.subset(np.flatnonzero(names[self.scene] == dataset))
+
+    def limit(self, n: int | None, seed: int = 0) -> WindowSet:
+        """At most `n` windows, drawn by a seeded permutation (kept in their original order); all when n is None."""
+        if n is None or n >= len(self):
+            return self
+        rng = np.random.default_rng(seed)
+        return self.subset(np.sort(rng.permutation(len(self))[:n]))
+
+    def batch(self, idx: Sequence[int] | np.ndarray) -> Batch:
+        """Gather the windows at positions `idx` into one padded Batch (vectorised over all their rows)."""
+        return _gather(self, np.asarray(idx, dtype=np.int64))
+
+    def batches(self, batch_size: int = 64, shuffle: bool = False, seed: int = 0) -> Iterator[Batch]:
+        """Yield Batch objects of up to `batch_size` windows; shuffled by a numpy Generator(seed) when asked."""
+        order = np.random.default_rng(seed).permutation(len(self)) if shuffle else np.arange(len(self))
+        for i in range(0, len(order), batch_size):
+            yield self.batch(order[i : i + batch_size])
+
+    def n_batches(self, batch_size: int) -> int:
+        """How many batches `batches(batch_size)` yields."""
+        return math.ceil(len(self) / batch_size)
+
+
+def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
+    """Build the Batch of windows `idx`: positions, masks, types, targets, and the controlled agent's path."""
+    spec, rows = ws.spec, ws.rows
+    b = len(idx)
+    t_len, obs = spec.total, spec.obs_len
+    r0, r1 = ws.row_start[idx], ws.row_end[idx]
+    lengths = r1 - r0
+    wid = np.repeat(np.arange(b), lengths)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    ridx = np.arange(int(lengths.sum()), dtype=np.int64) - first + np.repeat(r0, lengths)
+    step = rows.frame[ridx] - np.repeat(ws.start_frame[idx], lengths)
+    ctrl = rows.controlled[ridx]
+
+    robot_pos = np.zeros((b, t_len, 2), np.float32)
+    robot_mask = np.zeros((b, t_len), bool)
+    if ctrl.any():
+        # one controlled agent per window: the lowest agent code present at any step
+        c_w, c_s, c_a, c_r = wid[ctrl], step[ctrl], rows.agent[ridx[ctrl]], ridx[ctrl]
+        lowest = np.full(b, np.iinfo(np.int64).max)
+        np.minimum.at(lowest, c_w, c_a)
+        keep = c_a == lowest[c_w]
+        robot_pos[c_w[keep], c_s[keep]] = rows.xy[c_r[keep]]
+        robot_mask[c_w[keep], c_s[keep]] = True
+
+    nc = ~ctrl
+    wid, step, ridx = wid[nc], step[nc], ridx[nc]
+    n_codes = rows.n_agent_codes
+    key = wid.astype(np.int64) * n_codes + rows.agent[ridx]
+    # the window's agents are those present in an observed step (decided by the past alone)
+    obs_keys = np.unique(key[step < obs])
+    pos_in = np.searchsorted(obs_keys, key)
+    found = pos_in < len(obs_keys)
+    found[found] = obs_keys[pos_in[found]] == key[found]
+    wid, step, ridx, pos_in = wid[found], step[found], ridx[found], pos_in[found]
+    key_wid = obs_keys // n_codes
+    first_of_w = np.searchsorted(key_wid, np.arange(b))
+    counts = np.bincount(key_wid, minlength=b)
+    n_max = max(int(counts.max()) if b else 0, 1)
+    local = pos_in - first_of_w[wid]
+
+    pos = np.zeros((b, n_max, t_len, 2), np.float32)
+    mask = np.zeros((b, n_max, t_len), bool)
+    types = np.zeros((b, n_max), np.int64)
+    agent_id = np.full((b, n_max), -1, np.int64)
+    pos[wid, local, step] = rows.xy[ridx]
+    mask[wid, local, step] = True
+    types[wid, local] = rows.types[ridx]
+    agent_id[wid, local] = rows.agent[ridx]
+    n_obs = mask[:, :, :obs].sum(axis=2)
+    target = target_rule(n_obs, mask[:, :, obs - 1], obs)
+    return Batch(
+        pos=torch.from_numpy(pos),
+        mask=torch.from_numpy(mask),
+        types=torch.from_numpy(types),
+        target=torch.from_numpy(target),
+        robot_pos=torch.from_numpy(robot_pos),
+        robot_mask=torch.from_numpy(robot_mask),
+        obs_len=obs,
+        pred_len=spec.pred_len,
+        scene=[rows.scene_names[s] for s in ws.scene[idx]],
+        dataset=[rows.scene_dataset[s] for s in ws.scene[idx]],
+        start_frame=torch.from_numpy(ws.start_frame[idx].copy()),
+        agent_id=torch.from_numpy(agent_id),
+    )
+
+
+def _flatten(tables: Sequence[TrackTable]) -> _Rows:
+    """Concatenate the tables' rows into flat arrays with global scene and agent codes."""
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("scene", "frame", "agent", "controlled", "types", "xy", "fold")
+    }
+    names: list[str] = []
+    datasets: list[str] = []
+    test_folds: list[int] = []
+    agent_offset = 0
+    type_index = {t: i for i, t in enumerate(AGENT_TYPES)}
+    for table in tables:
+        df = table.df
+        test_fold = table.test_fold
+        dcode, dnames = pd.factorize(df["dataset"], sort=True)
+        scode, snames = pd.factorize(df["scene"], sort=True)
+        codes, uniq = _factorize_sorted(np.asarray(dcode, np.int64) * max(len(snames), 1) + scode)
+        for u in uniq:
+            names.append(str(snames[u % max(len(snames), 1)]))
+            datasets.append(str(dnames[u // max(len(snames), 1)]))
+            test_folds.append(test_fold)
+        scene = codes.astype(np.int32) + (len(names) - len(uniq))
+        frame = df["frame"].to_numpy(np.int64)
+        aid = df["agent_id"].to_numpy(np.int64)
+        # agent code unique per (table, scene, agent_id)
+        akey = scene.astype(np.int64) * (int(aid.max()) + 1 if len(aid) else 1) + aid
+        acodes, _ = _factorize_sorted(akey)
+        order = np.lexsort((aid, frame, scene))
+        parts["scene"].append(scene[order])
+        parts["frame"].append(frame[order])
+        parts["agent"].append(acodes[order] + agent_offset)
+        parts["controlled"].append(df["controlled"].to_numpy(bool)[order])
+        tcode, tnames = pd.factorize(df["agent_type"])
+        parts["types"].append(np.asarray([type_index[str(t)] for t in tnames], np.int64)[tcode][order])
+        parts["xy"].append(df[["x", "y"]].to_numpy(np.float32)[order])
+        parts["fold"].append(df["fold"].to_numpy(np.int8)[order])
+        agent_offset += int(acodes.max()) + 1 if len(acodes) else 0
+    cat = {k: (np.concatenate(v) if v else np.zeros((0, 2) if k == "xy" else 0)) for k, v in parts.items()}
+    return _Rows(
+        scene=cat["scene"].astype(np.int32),
+        frame=cat["frame"].astype(np.int64),
+        agent=cat["agent"].astype(np.int64),
+        controlled=cat["controlled"].astype(bool),
+        types=cat["types"].astype(np.int64),
+        xy=cat["xy"].astype(np.float32),
+        fold=cat["fold"].astype(np.int8),
+        scene_names=names,
+        scene_dataset=datasets,
+        scene_test_fold=np.asarray(test_folds, dtype=np.int64),
+    )
+
+
+def _factorize_sorted(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Codes and sorted unique values (np.unique with inverse), as a deterministic factorisation."""
+    uniq, inv = np.unique(values, return_inverse=True)
+    return inv.reshape(-1), uniq
+
+
+def _scene_windows(rows: _Rows, lo: int, hi: int, spec: WindowSpec) -> dict[str, Any]:
+    """Windows of the scene whose rows are rows[lo:hi] (sorted by frame): starts, row ranges, filter counts."""
+    frame = rows.frame[lo:hi]
+    fold = rows.fold[lo:hi]
+    uframes, first_row = np.unique(frame, return_index=True)
+    ufold = fold[first_row]
+    n_f = len(uframes)
+    t_len = spec.total
+    report = {"candidate_starts": 0, "spanning_empty_frame": 0, "spanning_fold_boundary": 0, "off_stride": 0,
+              "no_target": 0}
+    empty = {"start": np.zeros(0, np.int64), "r0": np.zeros(0, np.int64), "r1": np.zeros(0, np.int64),
+             "fold": np.zeros(0, np.int8), "n_agents": np.zeros(0, np.int32), "report": report}
+    span = int(uframes[-1] - uframes[0] + 1) if n_f else 0
+    report["candidate_starts"] = max(span - t_len + 1, 0)
+    if n_f < t_len:
+        return empty
+    i = np.arange(n_f - t_len + 1)
+    contiguous = (uframes[i + t_len - 1] - uframes[i]) == t_len - 1
+    same_fold = ufold[i] == ufold[i + t_len - 1]
+    on_stride = (uframes[i] - uframes[0]) % spec.stride == 0
+    report["spanning_empty_frame"] = report["candidate_starts"] - int(contiguous.sum())
+    report["spanning_fold_boundary"] = int((contiguous & ~same_fold).sum())
+    report["off_stride"] = int((contiguous & same_fold & ~on_stride).sum())
+    ok = contiguous & same_fold & on_stride
+    starts_i = i[ok]
+    if len(starts_i) == 0:
+        return empty
+    # rows of each window: [first row of frame start, first row of frame start + T) in the scene's rows
+    bounds = np.append(first_row, hi - lo)
+    r0 = bounds[starts_i] + lo
+    r1 = bounds[starts_i + t_len] + lo
+
+    # targets: dense presence of non-controlled agents over the scene's frames, cumulative over time
+    nc = ~rows.controlled[lo:hi]
+    f_idx = np.searchsorted(uframes, frame[nc])
+    a_codes, a_idx = np.unique(rows.agent[lo:hi][nc], return_inverse=True)
+    present = np.zeros((n_f + 1, len(a_codes)), np.int32)
+    present[f_idx + 1, a_idx] = 1
+    cum = np.cumsum(present, axis=0)
+    obs = spec.obs_len
+    n_targets = np.zeros(len(starts_i), np.int32)
+    n_agents = np.zeros(len(starts_i), np.int32)
+    for c in range(0, len(starts_i), 1024):  # chunks bound the [windows, agents] temporaries
+        s = starts_i[c : c + 1024]
+        n_obs = cum[s + obs] - cum[s]
+        last = present[s + obs]  # presence at the last observed step (row s + obs - 1, shifted by one)
+        n_targets[c : c + 1024] = target_rule(n_obs, last > 0, obs).sum(axis=1)
+        n_agents[c : c + 1024] = (n_obs > 0).sum(axis=1)
+    has_t = n_targets > 0
+    report["no_target"] = int((~has_t).sum())
+    return {"start": uframes[starts_i][has_t], "r0": r0[has_t], "r1": r1[has_t], "fold": ufold[starts_i][has_t],
+            "n_agents": n_agents[has_t], "report": report}
+
+
+def _pooled_stats(tables: Sequence[TrackTable]) -> tuple[np.ndarray, np.ndarray]:
+    """The tables' standardisation statistics: shared ones as they are, differing ones pooled over non-test rows."""
+    means = [t.mean for t in tables]
+    stds = [t.std for t in tables]
+    if all(np.allclose(m, means[0]) for m in means) and all(np.allclose(s, stds[0]) for s in stds):
+        return means[0], stds[0]
+    xy = np.concatenate([t.df.loc[t.df["fold"].to_numpy() != t.test_fold, ["x", "y"]].to_numpy() for t in tables])
+    std = xy.std(axis=0)
+    return xy.mean(axis=0), np.where(std > 1e-12, std, 1.0)
+
+
+def data_hash_of(paths: Sequence[str | Path]) -> str:
+    """SHA-256 over the bytes of the given table files (sorted by name): the identity of a training data set."""
+    h = hashlib.sha256()
+    for p in sorted(Path(x) for x in paths):
+        h.update(p.name.encode())
+        with open(p, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def build_windows(tables: Sequence[TrackTable], spec: WindowSpec, data_hash: str = "", source: str = "data"
+                  ) -> WindowSet:
+    """Cut every window of `spec` from `tables` (all folds); when none remain, say which filter removed them."""
+    spec.check()
+    if not tables:
+        raise TrajkitError(f"{source}: no track tables")
+    rows = _flatten(tables)
+    n_scenes = len(rows.scene_names)
+    bounds = np.searchsorted(rows.scene, np.arange(n_scenes + 1))
+    parts: list[dict[str, Any]] = []
+    longest = (0, "")
+    for s in range(n_scenes):
+        lo, hi = int(bounds[s]), int(bounds[s + 1])
+        if hi > lo:
+            span = int(rows.frame[hi - 1] - rows.frame[lo] + 1)
+            longest = max(longest, (span, rows.scene_names[s]))
+        part = _scene_windows(rows, lo, hi, spec)
+        part["scene"] = np.full(len(part["start"]), s, np.int32)
+        parts.append(part)
+    if longest[0] < spec.total:
+        raise TrajkitError(
+            f"{source}: horizon of {spec.obs_len}+{spec.pred_len} = {spec.total} steps ({spec.total / GRID_HZ:.2f} s) "
+            f"is longer than any scene (longest: {longest[1] or '-'}, {longest[0]} frames)"
+        )
+    report = {k: int(sum(p["report"][k] for p in parts)) for k in parts[0]["report"]} if parts else {}
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in ("start", "r0", "r1", "fold", "n_agents", "scene")}
+    mean, std = _pooled_stats(tables)
+    ws = WindowSet(rows=rows, spec=spec, row_start=cat["r0"].astype(np.int64), row_end=cat["r1"].astype(np.int64),
+                   start_frame=cat["start"].astype(np.int64), scene=cat["scene"].astype(np.int32),
+                   fold=cat["fold"].astype(np.int8), n_agents=cat["n_agents"].astype(np.int32), mean=mean, std=std,
+                   data_hash=data_hash, filter_report=report)
+    report["windows"] = len(ws)
+    if len(ws) == 0:
+        raise TrajkitError(f"{source}: no windows of {spec.obs_len}+{spec.pred_len} steps: {describe_filters(report)}")
+    return ws
+
+
+def describe_filters(report: dict[str, int]) -> str:
+    """One line saying how many candidate windows each filter removed."""
+    return (
+        f"{report.get('candidate_starts', 0)} candidate starts; removed: "
+        f"{report.get('spanning_empty_frame', 0)} span a frame with no rows (gap, or a frame dropped by type "
+        f"exclusion), {report.get('spanning_fold_boundary', 0)} cross a fold boundary, "
+        f"{report.get('off_stride', 0)} off the stride, {report.get('no_target', 0)} have no prediction target "
+        f"(an agent present at the last observed step and in >= {TARGET_MIN_OBS_FRACTION:.0%} of observed steps)"
+    )
+
+
+@dataclass
+class Splits:
+    """Train, validation and test windows."""
+
+    train: WindowSet
+    val: WindowSet
+    test: WindowSet
+
+
+def split_windows(ws: WindowSet, val_fraction: float = 0.2, seed: int = 0) -> Splits:
+    """Test windows are those in each table's test fold; the rest split train/val by a seeded permutation."""
+    test_fold = ws.rows.scene_test_fold[ws.scene]
+    is_test = ws.fold == test_fold
+    rest = np.flatnonzero(~is_test)
+    perm = np.random.default_rng(seed).permutation(len(rest))
+    n_val = int(round(val_fraction * len(rest)))
+    val_idx = np.sort(rest[perm[:n_val]])
+    train_idx = np.sort(rest[perm[n_val:]])
+    return Splits(train=ws.subset(train_idx), val=ws.subset(val_idx), test=ws.subset(np.flatnonzero(is_test)))
+
+
+def load_windows(data: str | Path, spec: WindowSpec) -> WindowSet:
+    """Read every table in the folder `data` (or one Parquet file) and cut the windows of `spec`."""
+    data = Path(data)
+    tables = read_tables(data)
+    files = [data] if data.is_file() else sorted(data.glob("*.parquet"))
+    return build_windows(tables, spec, data_hash=data_hash_of(files), source=str(data))

@@ -1,0 +1,1 @@
+"""Model configs (`<name>.toml`) and model cards (`<name>.md`), installed as the package data `trajkit.zoo`."""
