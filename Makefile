@@ -34,10 +34,10 @@ test: setup
 lint: setup
 	$(BIN)/ruff check .
 
-SDD_VIDEOS ?=
+SDD_VIDEOS ?=  # default: the paper's subset where present under SDD_ROOT, else every video there
 sdd-parquet: setup
 	@test -n "$(SDD_ROOT)" || { echo "set SDD_ROOT=/path/to/sdd (the folder holding H_SDD.txt)"; exit 2; }
-	$(BIN)/trajkit run pipelines/sdd.toml --sdd-root $(SDD_ROOT) --out $(OUT)/sdd $(if $(SDD_VIDEOS),--videos $(SDD_VIDEOS),) $(SDD_ARGS)
+	$(BIN)/trajkit run sdd --root $(SDD_ROOT) --out $(OUT)/sdd $(if $(SDD_VIDEOS),--scenes $(SDD_VIDEOS),) $(SDD_ARGS)
 
 bench: setup
 	$(BIN)/python bench/sdd_pipeline.py

@@ -21,7 +21,8 @@ import pandas as pd
 from trajkit.core import resources
 from trajkit.core.settings import data_root
 from trajkit.datasets.geometry import from_landmark_distances, read_landmark_table
-from trajkit.datasets.pipeline import discover_sdd_videos, run_pipeline
+from trajkit.datasets.pipeline import run_pipeline
+from trajkit.datasets.registry import get_reader
 from trajkit.datasets.sdd import SDD_COLUMNS, sdd_video_path
 
 SPEC = resources.packaged("pipelines", "sdd")
@@ -48,7 +49,7 @@ def main() -> int:
     if root is None or not (root / "H_SDD.txt").is_file():
         print("no SDD data (set TRAJKIT_DATA or --sdd-root): nothing to benchmark")
         return 0
-    videos = discover_sdd_videos(root)
+    videos = get_reader("sdd").scenes(root)
     paths = {v: sdd_video_path(root, v) for v in videos}
     lm = read_landmark_table(root / "H_SDD.txt")
     videos = [v for v in videos if v in lm]

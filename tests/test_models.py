@@ -122,7 +122,7 @@ def test_load_refuses_other_model_and_mismatched_weights(splits, tmp_path):
     (tmp_path / "red" / "model.json").write_text(json.dumps(meta))
     with pytest.raises(TrajkitError, match="weights do not fit"):
         registry.load(tmp_path / "red")
-    with pytest.raises(TrajkitError, match="unknown config key"):
+    with pytest.raises(TrajkitError, match="hiden: unknown key"):
         registry.get("red")({"hiden": 3})
 
 

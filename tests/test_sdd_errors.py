@@ -100,7 +100,7 @@ def test_video_without_landmarks_and_no_fallback(tmp_path, sdd):
 
 def test_missing_videos_are_all_listed_or_skipped(tmp_path, sdd):
     r = run("--sdd-root", sdd, "--out", tmp_path / "o", "--videos", "hyang_7,gates_3,coupa_1")
-    assert_fails(r, "2 listed video(s) missing", "gates/video3/annotations.txt", "coupa/video1/annotations.txt")
+    assert_fails(r, "2 listed scene(s) missing", "gates/video3/annotations.txt", "coupa/video1/annotations.txt")
     r = run("--sdd-root", sdd, "--out", tmp_path / "o", "--videos", "hyang_7,gates_3", "--skip-missing")
     assert r.exit_code == 0, r.output
     assert read_table(tmp_path / "o" / "sdd.parquet").meta["dropped"]["missing_videos"] == ["gates_3"]

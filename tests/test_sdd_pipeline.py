@@ -45,7 +45,7 @@ def check_displacements_match_annotations(table, root, video, scale):
 
 def test_generated_sdd_end_to_end(tmp_path):
     root = write_synthetic_sdd(tmp_path / "sdd", {"hyang_7": 0.035, "quad_0": 0.045})
-    out = run_pipeline(spec_with(tmp_path, fps=30), root, tmp_path / "out", videos=["hyang_7", "quad_0"])
+    out = run_pipeline(spec_with(tmp_path, fps=30), root, tmp_path / "out", scenes=["hyang_7", "quad_0"])
     table = read_table(out)
     assert out.name == "sdd.parquet"
     assert set(table.df["scene"]) == {"hyang_7", "quad_0"}
@@ -67,8 +67,8 @@ def test_generated_sdd_end_to_end(tmp_path):
 def test_rerun_is_byte_identical_and_test_fold_is_not_fitted(tmp_path):
     root = write_synthetic_sdd(tmp_path / "sdd", {"hyang_7": 0.035})
     spec = spec_with(tmp_path)
-    a = run_pipeline(spec, root, tmp_path / "a", videos=["hyang_7"]).read_bytes()
-    b = run_pipeline(spec, root, tmp_path / "b", videos=["hyang_7"]).read_bytes()
+    a = run_pipeline(spec, root, tmp_path / "a", scenes=["hyang_7"]).read_bytes()
+    b = run_pipeline(spec, root, tmp_path / "b", scenes=["hyang_7"]).read_bytes()
     assert a == b
     t = read_table(tmp_path / "a" / "sdd.parquet")
     train = t.df[t.df["fold"] != t.test_fold]
@@ -79,12 +79,12 @@ def test_rerun_is_byte_identical_and_test_fold_is_not_fitted(tmp_path):
 def test_out_of_order_lines_give_the_same_table(tmp_path):
     root = write_synthetic_sdd(tmp_path / "sdd", {"hyang_7": 0.035})
     spec = spec_with(tmp_path)
-    ref = run_pipeline(spec, root, tmp_path / "a", videos=["hyang_7"])
+    ref = run_pipeline(spec, root, tmp_path / "a", scenes=["hyang_7"])
     ann = sdd_video_path(root, "hyang_7")
     lines = ann.read_text().splitlines()
     rng = np.random.default_rng(0)
     ann.write_text("\n".join(lines[i] for i in rng.permutation(len(lines))) + "\n")
-    out = run_pipeline(spec, root, tmp_path / "b", videos=["hyang_7"])
+    out = run_pipeline(spec, root, tmp_path / "b", scenes=["hyang_7"])
     a, b = read_table(ref), read_table(out)
     pd.testing.assert_frame_equal(a.df, b.df)
     assert b.meta["reader"]["reordered_rows"] > 0
@@ -100,7 +100,7 @@ def test_fallback_scale_is_recorded_as_estimate(tmp_path):
     spec = spec_with(tmp_path, extra="")
     spec.write_text(spec.read_text().replace('landmarks = "H_SDD.txt"',
                                              'landmarks = "H_SDD.txt"\nfallback = "estimated_scales.yaml"'))
-    t = read_table(run_pipeline(spec, root, tmp_path / "o", videos=["hyang_7", "hyang_13"]))
+    t = read_table(run_pipeline(spec, root, tmp_path / "o", scenes=["hyang_7", "hyang_13"]))
     rec = t.meta["transforms"]["hyang_13"]
     assert rec["estimate"] is True and rec["method"] == "fallback_scale" and rec["certainty"] == 0.5
 
@@ -111,13 +111,13 @@ def test_real_sdd_displacements_match_annotations_times_landmark_scale(tmp_path,
 
     pairs = read_landmark_table(sdd_root / "H_SDD.txt")[video]
     scale = float(np.mean([p.metres / np.hypot(p.pixel_x, p.pixel_y) for p in pairs]))
-    t = read_table(run_pipeline(spec_with(tmp_path, fps=fps), sdd_root, tmp_path / "o", videos=[video]))
+    t = read_table(run_pipeline(spec_with(tmp_path, fps=fps), sdd_root, tmp_path / "o", scenes=[video]))
     assert t.meta["transforms"][video]["scale_m_per_px"] == pytest.approx(scale)
     check_displacements_match_annotations(t, sdd_root, video, scale)
 
 
 def test_real_sdd_at_29_97_fps(tmp_path, sdd_root):
-    t = read_table(run_pipeline(SPEC, sdd_root, tmp_path / "o", videos=["hyang_8", "quad_1"]))
+    t = read_table(run_pipeline(SPEC, sdd_root, tmp_path / "o", scenes=["hyang_8", "quad_1"]))
     df = t.df
     assert set(df["scene"]) == {"hyang_8", "quad_1"}
     assert sorted(df["fold"].unique()) == [0, 1, 2, 3, 4]
@@ -131,7 +131,7 @@ def test_real_sdd_at_29_97_fps(tmp_path, sdd_root):
 def test_real_sdd_29_97_rows_interpolate_the_annotations(tmp_path, sdd_root):
     """At 29.97 fps each 15 Hz row is the linear interpolation in time of the two bracketing annotations x scale."""
     video = "hyang_8"
-    t = read_table(run_pipeline(SPEC, sdd_root, tmp_path / "o", videos=[video]))
+    t = read_table(run_pipeline(SPEC, sdd_root, tmp_path / "o", scenes=[video]))
     scale = t.meta["transforms"][video]["scale_m_per_px"]
     ann = _annotation_centres(sdd_root, video)
     checked = 0

@@ -121,7 +121,8 @@ def test_unknown_model_and_bad_options(data, tmp_path):
     cfg = tmp_path / "typo.toml"
     cfg.write_text("[train]\nepoch = 3\n")
     r = _run("train", "--model", "red", "--data", str(data), "--out", str(tmp_path / "o"), "--config", str(cfg))
-    assert r.exit_code == 2 and "unknown training key(s) ['epoch']" in r.output
+    assert r.exit_code == 2 and f"{cfg}: [train] epoch: unknown key" in r.output
+    assert not (tmp_path / "o").exists()
 
 
 def test_zoo_configs_are_valid_for_their_models():

@@ -44,41 +44,35 @@ def _csv_list(value: str | None) -> list[str] | None:
 
 
 @main.command("run")
-@click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--sdd-root", "--root", "root", required=True, type=click.Path(),
+@click.argument("spec")
+@click.option("--root", "--sdd-root", "root", required=True, type=click.Path(),
               help="Dataset root (SDD: the folder holding H_SDD.txt).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder for the table.")
-@click.option("--videos", default=None,
-              help="Comma-separated videos (e.g. hyang_7,quad_0), or 'all' for every video under the root; "
-              "default: the spec's list.")
-@click.option("--skip-missing", is_flag=True, help="Skip listed videos that are missing (counted in metadata).")
+@click.option("--scenes", "--videos", "scenes", default=None,
+              help="Comma-separated scenes (SDD videos, e.g. hyang_7,quad_0), or 'all' for every scene under the root; "
+              "default: the spec's list where present, else every scene under the root.")
+@click.option("--skip-missing", is_flag=True, help="Skip listed scenes that are missing (counted in metadata).")
 @click.option("--on-bad-line", type=click.Choice(["error", "skip"]), default=None,
               help="Malformed lines: stop with an error naming the line (default) or skip and count them.")
-def run_cmd(spec: str, root: str, out: str, videos: str | None, skip_missing: bool, on_bad_line: str | None) -> None:
-    """Run a dataset pipeline SPEC (e.g. pipelines/sdd.toml) and write one canonical Parquet table."""
+def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bool, on_bad_line: str | None) -> None:
+    """Run a dataset pipeline SPEC, a packaged name (sdd) or a spec file, and write one canonical Parquet table."""
     import time
 
-    from trajkit.datasets.pipeline import run_pipeline_table
+    from trajkit.datasets.pipeline import load_spec, run_pipeline_table
 
     t0 = time.perf_counter()
-    path, table = run_pipeline_table(spec, root, out, videos=_csv_list(videos), skip_missing=skip_missing,
+    path, table = run_pipeline_table(spec, root, out, scenes=_csv_list(scenes), skip_missing=skip_missing,
                                      on_bad_line=on_bad_line)
     m = table.meta
     click.echo(
         f"wrote {path}: {m['rows']} rows, {table.df['scene'].nunique()} scene(s), "
         f"{table.df.groupby('scene')['agent_id'].nunique().sum()} agents, {time.perf_counter() - t0:.2f} s"
     )
-    for scene, rec in m["transforms"].items():
-        how = rec["method"] + (" (ESTIMATE)" if rec["estimate"] else "")
-        extra = f", A/B spread {100 * rec['spread_rel']:.1f}%" if "spread_rel" in rec else ""
-        extra += f", reprojection RMS {rec['reprojection_rms_m']:.3f} m" if "reprojection_rms_m" in rec else ""
-        click.echo(f"  {scene}: {how}{extra}")
-    d = m["dropped"]
-    click.echo(
-        f"dropped: {d['lost_rows']} lost rows, {d['rows_in_frames_with_excluded_types']} rows in "
-        f"{d['frames_with_excluded_types']} steps with excluded types, {sum(d['bad_lines'].values())} bad lines, "
-        f"{len(d['missing_videos'])} missing videos"
-    )
+    if "scenes_chosen" in m["pipeline"]:
+        read = [src["scene"] for src in m.get("sources", [])]
+        click.echo(f"scenes: {m['pipeline']['scenes_chosen']}: {len(read)} read ({', '.join(read)})")
+    for line in load_spec(spec).reader.summary(m):
+        click.echo(line)
 
 
 # --- demo -------------------------------------------------------------------------------------------------------

@@ -28,10 +28,40 @@ def ensure_writable_dir(path: str | os.PathLike) -> Path:
     return p
 
 
+def check_writable(path: str | os.PathLike) -> Path:
+    """Check, without creating anything, that a folder could be written at `path`: it is a writable folder, or
+    its nearest existing ancestor is (so a failed run leaves no empty output folder behind)."""
+    p = Path(path)
+    probe = p
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe == p and not p.is_dir():
+        raise TrajkitError(f"output path {p} exists and is not a folder")
+    if not probe.is_dir():
+        raise TrajkitError(f"cannot create output folder {p}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise TrajkitError(f"output folder {p} is not writable" if probe == p else
+                           f"cannot create output folder {p}: {probe} is not writable")
+    return p
+
+
+def _missing_parents(p: Path) -> list[Path]:
+    """The folders from `p` upwards that do not exist yet (deepest first)."""
+    out = []
+    while not p.exists() and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path in the target's folder; on success rename it onto `target`, else delete it."""
+    """Yield a temporary path in the target's folder; on success rename it onto `target`, else delete it (and the
+    folders made for it)."""
     target = Path(target)
+    made = _missing_parents(target.parent)
     ensure_writable_dir(target.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
@@ -43,6 +73,9 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        for d in made:
+            with contextlib.suppress(OSError):
+                d.rmdir()
         raise
 
 

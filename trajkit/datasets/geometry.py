@@ -11,11 +11,13 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, model_validator
 
+from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 
 
@@ -232,3 +234,110 @@ def read_scale_yaml(path: str | Path) -> dict[str, dict[str, float]]:
             if isinstance(rec, dict) and "scale" in rec:
                 out[f"{scene}_{n}"] = {"scale": float(rec["scale"]), "certainty": float(rec.get("certainty", 0))}
     return out
+
+
+# --- the [transform] table of a pipeline spec --------------------------------------------------------------------
+
+TRANSFORM_METHODS = ("landmarks", "correspondences", "matrix")
+
+
+class TransformMethod(BaseModel):
+    """How one video's pixel -> world transform is found: measured landmark distances (with an optional estimated
+    fallback), a correspondence CSV (RANSAC homography), or a 3x3 matrix file."""
+
+    model_config = STRICT
+
+    method: Literal["landmarks", "correspondences", "matrix"] = "landmarks"
+    landmarks: str = "H_SDD.txt"
+    fallback: str | None = None
+    path: str | None = None
+    max_reproj_error_m: float = 0.25
+    ransac_threshold_m: float = 0.2
+
+    @model_validator(mode="after")
+    def _needs_path(self) -> TransformMethod:
+        if self.method in ("correspondences", "matrix") and not self.path:
+            raise ValueError(f"method = {self.method!r} needs 'path' (the {self.method} file)")
+        return self
+
+
+class TransformOverride(BaseModel):
+    """Per-video keys that replace the spec's [transform] defaults (unset keys keep them)."""
+
+    model_config = STRICT
+
+    method: Literal["landmarks", "correspondences", "matrix"] | None = None
+    landmarks: str | None = None
+    fallback: str | None = None
+    path: str | None = None
+    max_reproj_error_m: float | None = None
+    ransac_threshold_m: float | None = None
+
+
+class TransformSpec(TransformMethod):
+    """The [transform] table: defaults for every video, and `[transform.overrides.<video>]` tables."""
+
+    overrides: dict[str, TransformOverride] = {}
+
+
+@dataclass
+class TransformResolver:
+    """Finds the pixel->world transform of each video from a spec's typed [transform] table."""
+
+    spec: TransformSpec
+    root: Path
+    spec_dir: Path
+    source: str = "spec"
+
+    def __post_init__(self) -> None:
+        self._landmarks: dict[str, dict[str, list[LandmarkPair]]] = {}
+        self._fallback: dict[str, dict[str, dict[str, float]]] = {}
+
+    def _resolve_path(self, p: str) -> Path:
+        """Paths in a spec are relative to the dataset root, else to the spec's folder."""
+        cand = Path(p)
+        if cand.is_absolute():
+            return cand
+        for base in (self.root, self.spec_dir):
+            if (base / cand).exists():
+                return base / cand
+        return self.root / cand
+
+    def method(self, video: str) -> TransformMethod:
+        """The transform settings of `video`: the defaults with its override applied (checked as a whole)."""
+        over = self.spec.overrides.get(video)
+        if over is None:
+            return self.spec
+        base = self.spec.model_dump(exclude={"overrides"})
+        merged = {**base, **over.model_dump(exclude_none=True)}
+        return parse(TransformMethod, merged, self.source, f"transform.overrides.{video}")
+
+    def get(self, video: str) -> PixelToWorld:
+        """The transform for `video`; a video with no landmarks is an error unless the spec names a fallback."""
+        m = self.method(video)
+        if m.method == "landmarks":
+            if m.landmarks not in self._landmarks:
+                self._landmarks[m.landmarks] = read_landmark_table(self._resolve_path(m.landmarks))
+            pairs = self._landmarks[m.landmarks].get(video)
+            if pairs:
+                return from_landmark_distances(video, pairs, source=m.landmarks)
+            if m.fallback:
+                return self._from_fallback(video, m.fallback)
+            raise TrajkitError(
+                f"no measured landmarks for video {video} in {m.landmarks} "
+                "(name a fallback in the spec's [transform] to use an estimate instead)"
+            )
+        assert m.path is not None  # checked by TransformMethod
+        if m.method == "correspondences":
+            return from_correspondences(self._resolve_path(m.path), max_reproj_error_m=m.max_reproj_error_m,
+                                        ransac_threshold_m=m.ransac_threshold_m)
+        return from_matrix_file(self._resolve_path(m.path))
+
+    def _from_fallback(self, video: str, path: str) -> PixelToWorld:
+        if path not in self._fallback:
+            self._fallback[path] = read_scale_yaml(self._resolve_path(path))
+        rec = self._fallback[path].get(video)
+        if rec is None:
+            raise TrajkitError(f"no measured landmarks and no fallback scale for video {video} (in {path})")
+        return from_scale(rec["scale"], method="fallback_scale", source=path, estimate=True,
+                          certainty=rec["certainty"], scale_m_per_px=rec["scale"])

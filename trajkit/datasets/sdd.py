@@ -1,7 +1,7 @@
-"""Readers of raw trajectory formats. Each raw format is one small reader; all return world-frame tracks with the
-columns of `trajkit.table.stages.TRACK_COLUMNS`, ready for the shared stages.
+"""The Stanford Drone Dataset reader: world-frame tracks with the columns of `trajkit.table.stages.TRACK_COLUMNS`,
+ready for the shared stages.
 
-SDD: `annotations.txt` per video (`track_id xmin ymin xmax ymax frame lost occluded generated "label"`), parsed with
+Format: `annotations.txt` per video (`track_id xmin ymin xmax ymax frame lost occluded generated "label"`), parsed with
 pyarrow.csv (a C parser, no Python loop over lines on clean input). A file with a problem is re-scanned line by line
 only to name the offending lines exactly.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -20,9 +21,13 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pacsv
+from pydantic import BaseModel, Field
 
+from trajkit.core.config import STRICT
 from trajkit.core.errors import BadLineError, TrajkitError
-from trajkit.datasets.geometry import PixelToWorld
+from trajkit.core.progress import progress
+from trajkit.datasets.geometry import PixelToWorld, TransformResolver, TransformSpec
+from trajkit.datasets.registry import DatasetReader, ReadResult, register_reader
 from trajkit.table.schema import AGENT_TYPES
 
 OnBadLine = Literal["error", "skip"]
@@ -260,3 +265,73 @@ def sdd_world_tracks(ann: SddAnnotations, transform: PixelToWorld, video: str, f
         "x": x,
         "y": y,
     }
+
+
+# --- the reader of `pipelines/sdd.toml` --------------------------------------------------------------------------
+
+
+class SddReaderSettings(BaseModel):
+    """The [reader] table of an SDD spec."""
+
+    model_config = STRICT
+
+    source_fps: float = Field(default=29.97, gt=0)
+    on_bad_line: OnBadLine = "error"
+
+
+@register_reader("sdd")
+class SddReader(DatasetReader):
+    """Stanford Drone Dataset: `<root>/<scene>/video<N>/annotations.txt` per video (scene name `<scene>_<N>`),
+    pixel boxes -> world metres through the spec's [transform] (measured landmarks by default)."""
+
+    dataset = "sdd"
+    sections = {"reader": SddReaderSettings, "transform": TransformSpec}
+    options = ("on_bad_line",)
+
+    def scenes(self, root: Path) -> list[str]:
+        """Every `<scene>_<n>` under an SDD root that has an annotations.txt, sorted."""
+        return sorted(f"{p.parent.parent.name}_{p.parent.name.removeprefix('video')}"
+                      for p in Path(root).glob("*/video*/annotations.txt"))
+
+    def scene_path(self, root: Path, scene: str) -> Path:
+        return sdd_video_path(root, scene)
+
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
+        """Parse every video (on all cores: pyarrow and hashlib release the GIL), then pixels -> metres."""
+        rs: SddReaderSettings = settings["reader"]
+        resolver = TransformResolver(settings["transform"], root, spec_path.parent, str(spec_path))
+        transforms = {v: resolver.get(v) for v in scenes}  # fail early, before parsing anything
+        paths = {v: sdd_video_path(root, v) for v in scenes}
+        with ThreadPoolExecutor(max_workers=min(len(scenes), os.cpu_count() or 1)) as pool:
+            parsed = pool.map(lambda v: read_sdd_annotations(paths[v], on_bad_line=rs.on_bad_line, root=root), scenes)
+            anns = list(progress(parsed, desc="SDD videos", total=len(scenes)))
+        tracks, sources, counts, bad_lines = [], [], Counter(), Counter()
+        for v, ann in zip(scenes, anns, strict=True):
+            tracks.append(sdd_world_tracks(ann, transforms[v], v, rs.source_fps))
+            sources.append({"scene": v, **ann.source.record()})
+            counts.update(ann.counts)
+            bad_lines.update(ann.bad_lines)
+        meta = {
+            "sources": sources,
+            "transforms": {v: t.record() for v, t in transforms.items()},
+            "reader": {"source_fps": rs.source_fps, **{k: counts[k] for k in ("lines", "generated_rows", "kept_rows",
+                                                                             "reordered_rows")}},
+            "dropped": {"lost_rows": counts["lost_rows"], "duplicate_rows": counts["duplicate_rows"],
+                        "bad_lines": dict(bad_lines)},
+        }
+        return ReadResult(tracks=tracks, meta=meta)
+
+    def summary(self, meta: dict[str, Any]) -> list[str]:
+        lines = []
+        for scene, rec in meta["transforms"].items():
+            how = rec["method"] + (" (ESTIMATE)" if rec["estimate"] else "")
+            extra = f", A/B spread {100 * rec['spread_rel']:.1f}%" if "spread_rel" in rec else ""
+            extra += f", reprojection RMS {rec['reprojection_rms_m']:.3f} m" if "reprojection_rms_m" in rec else ""
+            lines.append(f"  {scene}: {how}{extra}")
+        d = meta["dropped"]
+        lines.append(
+            f"dropped: {d['lost_rows']} lost rows, {d['rows_in_frames_with_excluded_types']} rows in "
+            f"{d['frames_with_excluded_types']} steps with excluded types, {sum(d['bad_lines'].values())} bad lines, "
+            f"{len(d['missing_videos'])} missing videos"
+        )
+        return lines

@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 
 import torch
 
+from trajkit.core.config import check_against_defaults
 from trajkit.core.errors import TrajkitError
 from trajkit.models.gaussian import samples
 from trajkit.table.batch import Batch, Prediction
@@ -26,6 +27,8 @@ class TrajectoryModel(ABC):
     """Registry name, e.g. "red"."""
     display_name: ClassVar[str]
     """Name in tables, e.g. "RED"."""
+    default_config: ClassVar[dict[str, Any]] = {}
+    """Hyper-parameters and their defaults; a config's keys are typed like these (trajkit.core.config)."""
 
     def __init__(self, config: dict[str, Any] | None = None):
         self.config: dict[str, Any] = dict(config or {})
@@ -82,13 +85,11 @@ def read_model_meta(directory: str | Path, expect_name: str | None = None) -> di
     return meta
 
 
-def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | None) -> dict[str, Any]:
-    """Defaults updated by `config`; an unknown key is an error naming the model and its known keys."""
-    config = dict(config or {})
-    unknown = sorted(set(config) - set(defaults))
-    if unknown:
-        raise TrajkitError(f"model {name!r}: unknown config key(s) {unknown}; known: {', '.join(sorted(defaults))}")
-    return {**defaults, **config}
+def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | None,
+                 source: str | None = None, section: str | None = None) -> dict[str, Any]:
+    """Defaults updated by `config`, each key typed like its default; a problem is an error naming `source`
+    (default: the model) and `section`."""
+    return check_against_defaults(name, defaults, config, source or f"model {name!r} config", section)
 
 
 class TorchTrajectoryModel(TrajectoryModel):
@@ -160,7 +161,7 @@ class TorchTrajectoryModel(TrajectoryModel):
         """Train on `train` (a WindowSet), early-stopping on `val`, with trajkit.models.training; return the history."""
         from trajkit.models.training import TrainConfig, train_model
 
-        cfg = config if isinstance(config, TrainConfig) else TrainConfig(**(config or {}))
+        cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_dict(config)
         self.set_data(train)
         torch.manual_seed(cfg.seed)
         self.net = self.build()

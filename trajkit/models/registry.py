@@ -10,7 +10,8 @@ from typing import Any, TypeVar
 from trajkit.core import resources
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import read_toml
-from trajkit.models.base import TrajectoryModel, read_model_meta
+from trajkit.models.base import TrajectoryModel, check_config, read_model_meta
+from trajkit.models.training import TrainConfig
 
 M = TypeVar("M", bound=type[TrajectoryModel])
 _REGISTRY: dict[str, type[TrajectoryModel]] = {}
@@ -72,13 +73,20 @@ def card_path(name: str) -> Path:
 def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str, Any]]:
     """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
     --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing)."""
-    get(name)
+    cls = get(name)
     p = Path(path) if path is not None else config_path(name)
     raw = read_toml(p, "config file")
     unknown = sorted(set(raw) - set(CONFIG_SECTIONS))
     if unknown:
         raise TrajkitError(f"{p}: unknown section(s) {unknown}; known: {', '.join(CONFIG_SECTIONS)}")
-    return {s: dict(raw.get(s, {})) for s in CONFIG_SECTIONS}
+    sections = {s: raw.get(s, {}) for s in CONFIG_SECTIONS}
+    for s, v in sections.items():
+        if not isinstance(v, dict):
+            raise TrajkitError(f"{p}: [{s}] must be a table, got {v!r}")
+    check_config(name, cls.default_config, sections["model"], str(p), "model")  # typed like the defaults
+    for s in ("train", "quick"):
+        TrainConfig.from_dict(sections[s], str(p), s)
+    return {s: dict(v) for s, v in sections.items()}
 
 
 def load(directory: str | Path, expect_name: str | None = None) -> TrajectoryModel:

@@ -11,12 +11,13 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import torch
 
+from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
@@ -49,6 +50,8 @@ LOG_FILE = "train_log.jsonl"
 class TrainConfig:
     """Training settings (the `[train]` table of a zoo config)."""
 
+    __pydantic_config__ = STRICT
+
     epochs: int = 30
     batch_size: int = 64
     lr: float = 3e-3
@@ -62,14 +65,10 @@ class TrainConfig:
     resume: bool = False
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, source: str = "train config") -> TrainConfig:
-        """A TrainConfig from a dict; an unknown key is an error naming `source`."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise TrajkitError(f"{source}: unknown training key(s) {unknown}; known: {', '.join(sorted(known))}")
-        return cls(**d)
+    def from_dict(cls, d: dict[str, Any] | None, source: str = "train config", section: str | None = None
+                  ) -> TrainConfig:
+        """A TrainConfig from a dict, typed (trajkit.core.config); a problem is an error naming `source`."""
+        return parse(cls, d, source, section)
 
     def identity(self) -> dict[str, Any]:
         """The settings that change the trained weights (not where they are written)."""

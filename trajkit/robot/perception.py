@@ -19,12 +19,15 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 from scipy.optimize import linear_sum_assignment
 
+from trajkit.core.config import STRICT
 from trajkit.core.errors import TrajkitError
 
 
 @dataclass
 class PerceptionSettings:
     """Perception parameters (the `[perception]` table of pipelines/arath.toml)."""
+
+    __pydantic_config__ = STRICT
 
     crop_radius_m: float = 20.0
     output_radius_m: float = 15.0

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from trajkit.core.config import STRICT
 from trajkit.core.errors import TrajkitError
 
 UNKNOWN = "unknown"
@@ -20,6 +21,8 @@ UNKNOWN = "unknown"
 @dataclass
 class TrackerSettings:
     """Tracker parameters (the `[tracking]` table of pipelines/arath.toml)."""
+
+    __pydantic_config__ = STRICT
 
     accel_std: float = 0.3
     meas_std_m: float = 0.25

@@ -213,7 +213,12 @@ def read_table(path: str | os.PathLike) -> TrackTable:
     raw_meta = (schema.metadata or {}).get(METADATA_KEY)
     if raw_meta is None:
         raise TrajkitError(f"{path}: no '{METADATA_KEY.decode()}' metadata: not a trajkit track table")
-    meta = json.loads(raw_meta)
+    try:
+        meta = json.loads(raw_meta)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise TrajkitError(f"{path}: corrupt '{METADATA_KEY.decode()}' metadata (not valid JSON: {e})") from None
+    if not isinstance(meta, dict):
+        raise TrajkitError(f"{path}: corrupt '{METADATA_KEY.decode()}' metadata (not a JSON object)")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise TrajkitError(
             f"{path}: schema version {meta.get('schema_version')} does not match this trajkit ({SCHEMA_VERSION})"

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 from pandas.api.types import union_categoricals
 
+from trajkit.core.config import STRICT
 from trajkit.core.errors import TrajkitError
 from trajkit.table.resampling import resample_arrays
 from trajkit.table.schema import AGENT_TYPES, GRID_HZ, N_FOLDS, TrackTable
@@ -23,6 +24,8 @@ TRACK_COLUMNS = ("dataset", "scene", "agent_id", "agent_type", "controlled", "t"
 @dataclass
 class StageSettings:
     """Settings of the shared stages, as read from a pipeline spec."""
+
+    __pydantic_config__ = STRICT
 
     hz: float = GRID_HZ
     max_gap_s: float = 0.5
