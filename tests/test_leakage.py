@@ -18,7 +18,7 @@ SPEC = WindowSpec(12, 8)
 @pytest.fixture(scope="module")
 def splits():
     table = synthetic_table(n_scenes=1, n_agents=5, duration_s=30, seed=11, robot=True)
-    return split_windows(build_windows([table], SPEC), seed=0)
+    return split_windows(build_windows([table], SPEC))
 
 
 def _perturb_future(batch, seed: int):
@@ -50,9 +50,19 @@ def test_prediction_ignores_the_future(name, splits):
     moved[:, :, batch.obs_len - 1] += 1.0
     moved_batch = type(batch)(**{**batch.__dict__, "pos": moved})
     assert not torch.equal(model.predict(moved_batch).params, base)
-    # the robot's planned path is an input that may be fed in (any path, real or simulated)
+    # the robot's planned path is an input that may be fed in (any path, real or simulated): a model that reads it
+    # (ResponseRNN) responds to another plan, one that cannot (CTRV, RED, Social-LSTM) predicts exactly the same
     plan = batch.robot_pos[:, batch.obs_len :] + 2.0
-    assert model.predict(batch, robot_future=plan).params.shape == base.shape
+    replanned = model.predict(batch, robot_future=plan).params
+    assert replanned.shape == base.shape
+    if model.reads_robot_plan:
+        moved_by = (replanned[..., :2] - base[..., :2]).abs()[batch.target].max()
+        assert moved_by > 1e-4, f"{name} ignores the robot's plan"
+        assert not torch.equal(model.sample(batch, 4, robot_future=plan, seed=5), model.sample(batch, 4, seed=5))
+    else:
+        assert torch.equal(replanned, base), f"{name} claims to ignore the robot's plan but does not"
+        assert torch.equal(model.sample(batch, 4, robot_future=plan, seed=5), model.sample(batch, 4, seed=5))
+    assert {n for n in registry.names() if registry.get(n).reads_robot_plan} == {"rrnn_vel", "rrnn_pos"}
 
 
 def test_window_contents_do_not_depend_on_the_future():

@@ -34,7 +34,7 @@ def _batch_from_tracks(xy: np.ndarray, obs_len: int) -> Batch:
 @pytest.fixture(scope="module")
 def splits():
     table = synthetic_table(n_scenes=2, n_agents=5, duration_s=40, seed=7, robot=True)
-    return split_windows(build_windows([table], spec_for_horizon(8)), seed=0)
+    return split_windows(build_windows([table], spec_for_horizon(8)))
 
 
 def test_ctrv_reproduces_circular_motion_by_hand():
@@ -159,3 +159,27 @@ def test_red_optimised_inference_equals_eager(splits):
     fast = model.optimise_inference().predict(b).params
     assert model._fast is not None
     torch.testing.assert_close(fast, eager, rtol=1e-5, atol=1e-5)
+
+
+class _Payload:
+    """An object whose unpickling would run code (os.system in a real attack)."""
+
+    def __reduce__(self):
+        return (print, ("unpickled!",))
+
+
+def test_checkpoints_load_tensors_only(splits, tmp_path, capsys):
+    base = dict(max_train_windows=64, max_val_windows=32, batch_size=32)
+    m = registry.get("red")({"hidden": 8, "embed": 8})
+    m.fit(splits.train, splits.val, TrainConfig(epochs=1, out_dir=str(tmp_path), **base))
+    ck = torch.load(tmp_path / "checkpoint.pt", weights_only=True)  # what we write loads under weights_only
+    ck["extra"]["evil"] = _Payload()
+    torch.save(ck, tmp_path / "checkpoint.pt")
+    again = registry.get("red")({"hidden": 8, "embed": 8})
+    with pytest.raises(TrajkitError, match="checkpoint.pt: not a trajkit checkpoint"):
+        again.fit(splits.train, splits.val, TrainConfig(epochs=2, out_dir=str(tmp_path), resume=True, **base))
+    m.save(tmp_path / "model")
+    torch.save({"w": _Payload()}, tmp_path / "model" / "weights.pt")
+    with pytest.raises(TrajkitError, match="weights.pt: not a trajkit checkpoint"):
+        registry.load(tmp_path / "model")
+    assert "unpickled!" not in capsys.readouterr().out

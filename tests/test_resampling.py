@@ -47,7 +47,6 @@ def test_gap_longer_than_max_gap_splits_and_is_not_bridged():
 
 
 def test_many_agents_unsorted_input_matches_per_agent_runs():
-    rng = np.random.default_rng(3)
     parts = [_tracks(np.arange(a * 7, a * 7 + 50 + a), 30.0, agent=a, scene=f"s{a % 2}") for a in range(6)]
     src = pd.concat(parts, ignore_index=True).sample(frac=1.0, random_state=1)
     out, _ = resample_tracks(src, hz=15.0)
@@ -55,7 +54,10 @@ def test_many_agents_unsorted_input_matches_per_agent_runs():
         one, _ = resample_tracks(p, hz=15.0)
         got = out[(out["agent_id"] == a)].reset_index(drop=True)
         np.testing.assert_array_equal(got["x"], one["x"])
-    assert rng is not None
+        np.testing.assert_array_equal(got["y"], one["y"])
+        np.testing.assert_array_equal(got["frame"], one["frame"])
+        assert (got["scene"] == f"s{a % 2}").all()
+    assert len(out) == sum(len(resample_tracks(p, hz=15.0)[0]) for p in parts)  # nothing lost or made up
 
 
 def test_duplicate_samples_are_an_error():

@@ -80,17 +80,30 @@ def test_windows_respect_breaks_and_folds(table):
         assert not span & gaps[s]
 
 
-def test_split_is_seeded_disjoint_and_uses_test_fold(table):
+def _frames(ws, i):
+    return set(range(int(ws.start_frame[i]), int(ws.start_frame[i]) + ws.spec.total))
+
+
+def test_split_is_a_held_out_time_block_disjoint_from_training(table):
     ws = build_windows([table], spec_for_horizon(8))
-    a, b = split_windows(ws, seed=1), split_windows(ws, seed=1)
-    c = split_windows(ws, seed=2)
-    np.testing.assert_array_equal(a.train.start_frame, b.train.start_frame)
-    assert not np.array_equal(a.val.row_start, c.val.row_start)
-    keys = [set(zip(s.scene.tolist(), s.start_frame.tolist(), strict=True)) for s in (a.train, a.val, a.test)]
+    sp = split_windows(ws)
+    keys = [set(zip(s.scene.tolist(), s.start_frame.tolist(), strict=True)) for s in (sp.train, sp.val, sp.test)]
     assert not keys[0] & keys[1] and not keys[0] & keys[2] and not keys[1] & keys[2]
-    assert sum(map(len, keys)) == len(ws)
-    assert (a.test.fold == table.test_fold).all() and (a.train.fold != table.test_fold).all()
-    assert abs(len(a.val) / (len(a.train) + len(a.val)) - 0.2) < 0.01
+    assert sum(map(len, keys)) + sp.gap == len(ws) and sp.gap > 0
+    assert (sp.test.fold == table.test_fold).all() and (sp.train.fold != table.test_fold).all()
+    assert (sp.val.fold != table.test_fold).all()
+    assert 0.1 < len(sp.val) / (len(sp.train) + len(sp.val)) < 0.3
+    for sc in np.unique(ws.scene):
+        tr = [i for i in range(len(sp.train)) if sp.train.scene[i] == sc]
+        va = [i for i in range(len(sp.val)) if sp.val.scene[i] == sc]
+        assert tr and va
+        train_frames = set().union(*(_frames(sp.train, i) for i in tr))
+        val_frames = set().union(*(_frames(sp.val, i) for i in va))
+        assert not train_frames & val_frames  # no shared frame
+        assert min(val_frames) - max(train_frames) > ws.spec.total  # and a gap of a window length
+        assert max(train_frames) < min(val_frames)  # validation is the later block
+    again = split_windows(ws)
+    np.testing.assert_array_equal(again.val.start_frame, sp.val.start_frame)
 
 
 def test_stride_and_several_tables():

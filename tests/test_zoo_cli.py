@@ -151,3 +151,35 @@ def test_every_documented_command_is_registered():
     assert {"run", "demo", "simulate", "fuse-lidar", "eval-tracks", "train", "evaluate", "bench",
             "models"} <= set(main.commands)
     assert "herd" in main.commands["simulate"].commands
+
+
+def test_package_hash_covers_every_source_file(tmp_path):
+    import shutil
+
+    from trajkit.eval import benchmark
+
+    copy = tmp_path / "trajkit"
+    shutil.copytree(benchmark.PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    base = benchmark.package_hash(copy)
+    for rel in ("models/kernels/grouped.py", "models/kernels/fused_rollout.cpp", "models/gaussian.py",
+                "table/windows.py", "table/batch.py", "models/training.py"):
+        f = copy / rel
+        old = f.read_bytes()
+        f.write_bytes(old + b"\n")
+        assert benchmark.package_hash.__wrapped__(copy) != base, rel
+        f.write_bytes(old)
+    assert benchmark.package_hash.__wrapped__(copy) == base
+
+
+def test_bench_cache_is_not_reused_by_other_code(data, tmp_path, monkeypatch):
+    from trajkit.eval import benchmark
+
+    args = ["bench", "--models", "ctrv", "--data", str(data), "--horizons", "8", "--quick", "--out", str(tmp_path)]
+
+    def cached() -> list[bool]:
+        assert _run(*args).exit_code == 0
+        return [t["cached"] for t in json.loads((tmp_path / "table1.json").read_text())["timings"]]
+
+    assert cached() == [False] and cached() == [True]
+    monkeypatch.setattr(benchmark, "package_hash", lambda: "other code")
+    assert cached() == [False]

@@ -28,7 +28,7 @@ def train_named(name: str, data: str | Path, obs_len: int, pred_len: int, out: s
     out = ensure_writable_dir(out)
     cfg = train_config_for(name, sections, seed=seed, device=device, out_dir=str(out), resume=resume, **overrides)
     ws = load_windows(data, WindowSpec(obs_len, pred_len))
-    splits = split_windows(ws, seed=seed)
+    splits = split_windows(ws)
     if len(splits.train) == 0:
         raise TrajkitError(f"{data}: no training windows outside the test fold for {obs_len}+{pred_len} steps")
     model = cls(sections["model"])
@@ -56,7 +56,7 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
     if not {"obs_len", "pred_len"} <= set(hz):
         raise TrajkitError(f"{model_dir}: model records no horizon (obs_len, pred_len): was it trained?")
     ws = load_windows(data, WindowSpec(int(hz["obs_len"]), int(hz["pred_len"])))
-    splits = split_windows(ws, seed=seed)
+    splits = split_windows(ws)
     chosen = {"test": splits.test, "val": splits.val, "train": splits.train, "all": ws}[split]
     chosen = chosen.limit(max_windows, seed=seed)
     if len(chosen) == 0:

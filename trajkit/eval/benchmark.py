@@ -8,10 +8,9 @@ trajkit.models.training, so a change of any of them (code included) retrains.
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import inspect
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -24,7 +23,7 @@ from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, ensure_writable_dir, write_text_atomic
 from trajkit.eval.evaluation import METRICS, evaluate_model, summarise
 from trajkit.models import registry
-from trajkit.models.base import MODEL_FILE, TrajectoryModel
+from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
 from trajkit.models.training import train_config_for
 from trajkit.table.windows import HORIZONS, load_windows, spec_for_horizon, split_windows
 
@@ -75,20 +74,26 @@ def parse_horizons(spec: str) -> list[int]:
     return hs
 
 
-def code_hash(cls: type) -> str:
-    """SHA-256 of the source files that define how a model class trains: its module, its bases' modules and
-    trajkit.models.training (so a cached model trained by older code is not reused)."""
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+"""The installed trajkit package folder."""
+
+
+@functools.cache
+def package_hash(root: Path = PACKAGE_ROOT) -> str:
+    """SHA-256 of every source file of the package under `root` (Python modules, the C++ kernel), with their paths:
+    whatever a model's training can reach (cells, kernels, losses, windows, batches) is in the cache key, so a
+    cached model trained by other code is never reused."""
     h = hashlib.sha256()
-    mods = {c.__module__ for c in cls.__mro__ if c.__module__.startswith("trajkit")} | {"trajkit.models.training"}
-    for mod in sorted(mods):
-        src = inspect.getsourcefile(sys.modules[mod])
-        h.update(Path(src).read_bytes() if src else mod.encode())
+    for f in sorted(p for p in Path(root).rglob("*") if p.suffix in (".py", ".cpp") and "__pycache__" not in p.parts):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
     return h.hexdigest()
 
 
 def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], spec: dict[str, Any],
               data_hash: str, code: str = "") -> str:
-    """Hash of everything that determines a trained model."""
+    """Hash of everything that determines a trained model: its name, resolved config, training settings, window
+    spec, the tables' content hash and the package's code hash."""
     blob = json.dumps({"name": name, "model": model_cfg, "train": train_cfg, "spec": spec, "data": data_hash,
                        "code": code}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -101,7 +106,8 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
                             max_train_windows=cfg.max_train_windows)
     spec = asdict(splits.train.spec)
     cls = registry.get(name)
-    key = cache_key(name, sections["model"], tcfg.identity(), spec, splits.train.data_hash, code_hash(cls))
+    resolved = check_config(name, cls.default_config, sections["model"])  # every default filled in
+    key = cache_key(name, resolved, tcfg.identity(), spec, splits.train.data_hash, package_hash())
     target = cache / f"{name}-p{spec['pred_len']}-{key}"
     info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "cache_dir": str(target)}
     if (target / MODEL_FILE).is_file():
@@ -136,7 +142,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
         spec = spec_for_horizon(h)
         ws = load_windows(cfg.data, spec)
         data_hash = ws.data_hash
-        splits = split_windows(ws, seed=cfg.seed)
+        splits = split_windows(ws)
         test = splits.test.limit(QUICK_TEST_WINDOWS if cfg.quick else None, seed=cfg.seed)
         if len(test) == 0:
             raise TrajkitError(f"{cfg.data}: no test-fold windows for horizon {h}")

@@ -12,6 +12,7 @@ import torch
 from trajkit.core.config import check_against_defaults
 from trajkit.core.errors import TrajkitError
 from trajkit.models.gaussian import samples
+from trajkit.models.training import TrainConfig, load_tensors, train_model
 from trajkit.table.batch import Batch, Prediction
 
 
@@ -29,6 +30,9 @@ class TrajectoryModel(ABC):
     """Name in tables, e.g. "RED"."""
     default_config: ClassVar[dict[str, Any]] = {}
     """Hyper-parameters and their defaults; a config's keys are typed like these (trajkit.core.config)."""
+    reads_robot_plan: ClassVar[bool] = False
+    """Whether predictions depend on the controlled agent's planned future (`robot_future`); tests hold every
+    model to its word (ResponseRNN does, the baselines do not)."""
 
     def __init__(self, config: dict[str, Any] | None = None):
         self.config: dict[str, Any] = dict(config or {})
@@ -159,8 +163,6 @@ class TorchTrajectoryModel(TrajectoryModel):
 
     def fit(self, train: Any, val: Any, config: Any = None) -> list[dict[str, Any]]:
         """Train on `train` (a WindowSet), early-stopping on `val`, with trajkit.models.training; return the history."""
-        from trajkit.models.training import TrainConfig, train_model
-
         cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_dict(config)
         self.set_data(train)
         torch.manual_seed(cfg.seed)
@@ -206,7 +208,7 @@ class TorchTrajectoryModel(TrajectoryModel):
         path = Path(directory) / WEIGHTS_FILE
         if not path.is_file():
             raise TrajkitError(f"{directory}: no {WEIGHTS_FILE}")
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_tensors(path)
         model.load_state(state, str(path))
         return model
 

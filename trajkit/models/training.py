@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import pickle
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -85,6 +86,16 @@ class TrainConfig:
         return d
 
 
+def load_tensors(path: str | Path) -> Any:
+    """torch.load with weights_only=True: checkpoints and weights hold tensors and plain containers only, so a file
+    that would run code when unpickled (one a user downloaded, say) is refused, with an error naming it."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise TrajkitError(f"{path}: not a trajkit checkpoint of tensors and plain data ({first})") from None
+
+
 def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: int,
                opt: torch.optim.Optimizer | None) -> tuple[float, int]:
     """One pass over `windows`; trains when `opt` is given, else evaluates. Returns (mean loss, windows seen)."""
@@ -125,7 +136,7 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
     out = ensure_writable_dir(cfg.out_dir) if cfg.out_dir else None
     ident = {**model.identity(), "train": cfg.resume_identity(), "data_hash": train.data_hash}
     if out is not None and cfg.resume and (out / CHECKPOINT_FILE).is_file():
-        ck = torch.load(out / CHECKPOINT_FILE, map_location="cpu", weights_only=False)
+        ck = load_tensors(out / CHECKPOINT_FILE)
         if ck.get("identity") != json.loads(json.dumps(ident)):
             raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint is of another model, config, horizon or data "
                                f"({ck.get('identity', {}).get('name')!r}, {ck.get('identity', {}).get('config')}); "

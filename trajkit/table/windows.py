@@ -1,10 +1,11 @@
 """Windows from canonical track tables: `obs_len + pred_len` consecutive 15 Hz steps of one scene, inside one fold.
 
 Data flow: TrackTable(s) -> `build_windows` (vectorised, per scene) -> `WindowSet` -> `split_windows` (test fold from
-the table metadata; the other folds split 80/20 train/val by a seeded permutation) -> `WindowSet.batches()` ->
-`trajkit.table.batch.Batch`. Rows are kept once, in one set of flat arrays; a window is a row range, and a batch
-gathers its rows with numpy indexing (no Python loop over rows). A window never spans a frame at which its scene has no rows
-(the SDD pipeline drops whole frames in which excluded types appear, so an empty frame is a break).
+the table metadata; validation a held-out time block at the end of each scene's other folds, with a gap of one window
+length before it) -> `WindowSet.batches()` -> `trajkit.table.batch.Batch`. Rows are kept once, in one set of flat
+arrays; a window is a row range, and a batch gathers its rows with numpy indexing (no Python loop over rows). A window
+never spans a frame at which its scene has no rows (the SDD pipeline drops whole frames in which excluded types
+appear, so an empty frame is a break).
 """
 
 from __future__ import annotations
@@ -405,23 +406,40 @@ def describe_filters(report: dict[str, int]) -> str:
 
 @dataclass
 class Splits:
-    """Train, validation and test windows."""
+    """Train, validation and test windows, and the windows dropped in the gap between train and validation."""
 
     train: WindowSet
     val: WindowSet
     test: WindowSet
+    gap: int = 0
 
 
-def split_windows(ws: WindowSet, val_fraction: float = 0.2, seed: int = 0) -> Splits:
-    """Test windows are those in each table's test fold; the rest split train/val by a seeded permutation."""
+VAL_FRACTION = 0.2
+"""The validation block: this fraction of each scene's non-test frames, at their end."""
+
+
+def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION) -> Splits:
+    """Test windows are those in each table's test fold. Validation is a held-out time block per scene: the
+    windows that start in the last `val_fraction` of the scene's non-test frames. Training windows end at least one
+    window length before that block begins, so no training window shares a frame with a validation window (a
+    stride-1 random split would validate on near-copies of training windows). Windows in the gap are dropped."""
     test_fold = ws.rows.scene_test_fold[ws.scene]
     is_test = ws.fold == test_fold
-    rest = np.flatnonzero(~is_test)
-    perm = np.random.default_rng(seed).permutation(len(rest))
-    n_val = int(round(val_fraction * len(rest)))
-    val_idx = np.sort(rest[perm[:n_val]])
-    train_idx = np.sort(rest[perm[n_val:]])
-    return Splits(train=ws.subset(train_idx), val=ws.subset(val_idx), test=ws.subset(np.flatnonzero(is_test)))
+    rows = ws.rows
+    bounds = np.searchsorted(rows.scene, np.arange(len(rows.scene_names) + 1))
+    cutoff = np.full(len(rows.scene_names), np.iinfo(np.int64).max, np.int64)
+    for sc in np.unique(ws.scene[~is_test]):
+        lo, hi = int(bounds[sc]), int(bounds[sc + 1])
+        frames = np.unique(rows.frame[lo:hi][rows.fold[lo:hi] != rows.scene_test_fold[sc]])
+        if len(frames):
+            cutoff[sc] = frames[min(int(np.floor((1.0 - val_fraction) * len(frames))), len(frames) - 1)]
+    c = cutoff[ws.scene]
+    end = ws.start_frame + ws.spec.total - 1
+    is_val = ~is_test & (ws.start_frame >= c)
+    is_train = ~is_test & (end < c - ws.spec.total)
+    gap = int((~is_test & ~is_val & ~is_train).sum())
+    return Splits(train=ws.subset(np.flatnonzero(is_train)), val=ws.subset(np.flatnonzero(is_val)),
+                  test=ws.subset(np.flatnonzero(is_test)), gap=gap)
 
 
 def load_windows(data: str | Path, spec: WindowSpec) -> WindowSet:
