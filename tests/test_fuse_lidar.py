@@ -3,6 +3,7 @@ giving the same table, and the perception / tracking pieces on their own."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from arath_helpers import small_bag
 from click.testing import CliRunner
 
 from trajkit.cli import main
+from trajkit.robot import fusion
 from trajkit.robot.fusion import fuse_bag, fuse_lidar, load_spec
 from trajkit.robot.perception import PerceptionSettings, association_scores, cluster, obstacles, summarise
 from trajkit.robot.track_eval import evaluate
@@ -73,6 +75,80 @@ def test_cli_fuse_then_eval_prints_metrics(bags: dict[str, Path], tmp_path: Path
     mota = float(next(line for line in r.output.splitlines() if line.startswith("MOTA ")).split()[1])
     assert mota >= 0.75
     assert "| IDF1 |" in (tmp_path / "m.md").read_text()
+
+
+def _snapshot(root: Path) -> dict[str, bytes | None]:
+    """Every entry under `root` (hidden ones included): file bytes, or None for a folder."""
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))}
+
+
+def test_fusing_into_a_folder_keeps_the_other_scenes(bags: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    fuse_lidar(bags["ros2"], out)
+    other = _snapshot(out)
+    assert set(other) == {"scan_rate", "scan_rate/small_mcap.parquet", "small_mcap.parquet"}
+    for _ in range(2):  # a new scene in the folder, then the same scene again (replaced in place)
+        _, paths = fuse_lidar(bags["ros1"], out)
+        now = _snapshot(out)
+        assert set(now) == set(other) | {"scan_rate/small.parquet", "small.parquet"}  # no staging left behind
+        assert {k: now[k] for k in other} == other
+        assert paths == {"table": out / "small.parquet", "scan_tracks": out / "scan_rate" / "small.parquet"}
+    assert read_table(out / "small.parquet").meta["counts"]["scans"] == 49
+
+
+def _fail_writing_the_table(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scan-rate file is written, then the main table fails half-way (a disk filling up)."""
+    def boom(table: object, path: Path) -> Path:
+        Path(path).write_bytes(b"half a table")
+        raise OSError(28, "No space left on device", str(path))
+    monkeypatch.setattr(fusion, "write_table", boom)
+
+
+def test_a_failure_writing_the_table_leaves_no_new_files_and_no_folder(
+        bags: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _fail_writing_the_table(monkeypatch)
+    with pytest.raises(OSError, match="No space left"):
+        fuse_lidar(bags["ros1"], tmp_path / "new" / "o")
+    assert list(tmp_path.iterdir()) == []  # neither the output folder nor its new parent, nor a staging folder
+    r = CliRunner().invoke(main, ["fuse-lidar", "--bag", str(bags["ros1"]), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "No space left on device" in r.output, r.output
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failure_leaves_an_existing_folder_as_it_was(
+        bags: dict[str, Path], fused: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "o"
+    fuse_lidar(bags["ros2"], out)  # another scene, and an older pair of this scene's files
+    (out / "small.parquet").write_bytes(b"old table")
+    (out / "scan_rate" / "small.parquet").write_bytes(b"old scan-rate tracks")
+    before = _snapshot(out)
+    with monkeypatch.context() as m:
+        _fail_writing_the_table(m)
+        with pytest.raises(OSError):
+            fuse_lidar(bags["ros1"], out)
+    assert _snapshot(out) == before
+    # the last step fails (moving the new table onto the old one): the scan-rate file already moved is put back
+    real_replace = os.replace
+
+    def replace(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+        if Path(dst) == out / "small.parquet":
+            raise PermissionError(13, "Permission denied", str(dst))
+        real_replace(src, dst)
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(PermissionError):
+        fuse_lidar(bags["ros1"], out)
+    assert _snapshot(out) == before
+    (out / "small.parquet").unlink()
+    (out / "scan_rate" / "small.parquet").unlink()
+    (out / "scan_rate" / "small_mcap.parquet").unlink()
+    (out / "scan_rate").rmdir()
+    before = _snapshot(out)
+    with pytest.raises(PermissionError):
+        fuse_lidar(bags["ros1"], out)
+    assert _snapshot(out) == before  # the scan_rate folder made for this run is gone again
+    monkeypatch.undo()
+    fuse_lidar(bags["ros1"], out)
+    assert (out / "small.parquet").read_bytes() == (fused / "small.parquet").read_bytes()
 
 
 def _terrain(x: np.ndarray, y: np.ndarray) -> np.ndarray:

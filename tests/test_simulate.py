@@ -12,15 +12,8 @@ from scipy.spatial.transform import Rotation
 from trajkit.core.errors import TrajkitError
 from trajkit.robot import poses
 from trajkit.robot.bags import BagReader, BagWriter, cloud_to_xyz, header, stamp_ns, xyz_to_cloud
-from trajkit.sim.herd import (
-    CLOUD_POINT_STEP,
-    TOPICS,
-    Herd,
-    HerdConfig,
-    Robot,
-    flight_zone_response,
-    simulate_herd,
-)
+from trajkit.sim.herd import CLOUD_POINT_STEP, TOPICS, HerdConfig, flight_zone_response, simulate_herd
+from trajkit.sim.world import Herd, Robot
 
 
 @pytest.fixture(scope="module")

@@ -90,6 +90,13 @@ def stamp_ns(hdr: Any) -> int:
     return int(hdr.stamp.sec) * 1_000_000_000 + int(hdr.stamp.nanosec)
 
 
+def scene_name(bag: str | os.PathLike) -> str:
+    """The scene a bag records, named after it: a ROS1 bag's file name without `.bag`, a ROS2 bag's folder name.
+    Fusion names its output tables by it and the track evaluation finds them by it, so both call this."""
+    name = Path(bag).name
+    return name[: -len(".bag")] if name.endswith(".bag") else name
+
+
 def field(msg: Any, name: str) -> Any:
     """Read a field whatever its case in this ROS version (CameraInfo K vs k)."""
     for n in (name, name.upper(), name.lower()):
@@ -174,7 +181,7 @@ class BagWriter:
     """Write a ROS1 .bag or a ROS2 bag folder atomically: everything goes to a temporary path beside the
     target, renamed onto it only when closed without error."""
 
-    def __init__(self, path: str | os.PathLike, fmt: str = "ros1", storage: str = "mcap"):
+    def __init__(self, path: str | os.PathLike, fmt: str = "ros1", storage: str = "mcap") -> None:
         if storage not in STORAGES:
             raise TrajkitError(f"unknown ROS2 storage '{storage}'; use one of {', '.join(STORAGES)}")
         self.path = Path(path)
@@ -235,7 +242,7 @@ class BagReader:
     """Read a ROS1 .bag or ROS2 bag folder (sqlite3 or mcap) with the bag's own stored message definitions
     (falling back to the built-in store plus vision_msgs); every failure is a TrajkitError naming the bag."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise TrajkitError(f"{self.path}: no such bag")

@@ -9,8 +9,12 @@ written from odometry as the controlled agent. Spec: pipelines/arath.toml.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,7 @@ from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, read_toml
 from trajkit.core.progress import progress
 from trajkit.robot import poses
-from trajkit.robot.bags import BagReader, cloud_to_xyz, stamp_ns
+from trajkit.robot.bags import BagReader, cloud_to_xyz, scene_name, stamp_ns
 from trajkit.robot.bags import field as msg_field
 from trajkit.robot.perception import (
     PerceptionSettings,
@@ -337,7 +341,7 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
                 break
     if n_scans == 0:
         raise TrajkitError(f"{bag}: topic {tp.cloud}: no non-empty scans to process")
-    scene = bag.name[: -len(".bag")] if bag.name.endswith(".bag") else bag.name
+    scene = scene_name(bag)
     t0_ns = int(ctx.odom.stamps_ns[0])
     rows_scan = []
     rows = []
@@ -385,17 +389,92 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
     return FuseResult(scene, tracks, scan_tracks, meta, tm, n_scans, n_points)
 
 
+def _missing_dirs(p: Path) -> list[Path]:
+    """The folders from `p` upwards that do not exist yet, deepest first (removed again if a write fails)."""
+    out = []
+    while not p.exists() and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    """Remove the folders a failed write made (deepest first), unless something else was put in them meanwhile."""
+    for d in dirs:
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def _move_into(stage: Path, out: Path, files: list[Path]) -> None:
+    """Move the staged `files` into the existing folder `out` in order, each by one rename onto its old version;
+    if a move fails, those already done are undone (old versions put back), so the old set stays whole."""
+    done: list[tuple[Path, Path | None]] = []  # (moved-to path, backup of its old version or None)
+    made = [d for rel in files for d in _missing_dirs((out / rel).parent)]
+    try:
+        for rel in files:
+            dst, backup = out / rel, None
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            if dst.exists():  # a hard link keeps the old version in place until the new one replaces it
+                backup = stage / ".old" / rel
+                backup.parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    os.link(dst, backup)
+                except OSError:  # a file system without hard links
+                    shutil.copy2(dst, backup)
+            os.replace(stage / rel, dst)
+            done.append((dst, backup))
+    except BaseException:
+        for dst, backup in reversed(done):
+            with contextlib.suppress(OSError):
+                if backup is None:
+                    dst.unlink()
+                else:
+                    os.replace(backup, dst)
+        _remove_empty(made)
+        raise
+
+
+def publish(out_dir: str | os.PathLike, files: list[Path], build: Callable[[Path], None]) -> Path:
+    """Write `files` (relative paths, main file last) into `out_dir` whole or not at all, keeping its other files:
+    `build(stage)` writes them in a hidden folder beside (new `out_dir`: one rename) or inside it (then moved in
+    order, so no reader sees a new main file with old companions). A failure changes nothing and leaves no folder."""
+    out = Path(out_dir)
+    made = _missing_dirs(out)
+    try:
+        base = ensure_writable_dir(out.parent if made else out)
+        holder = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=base))
+        try:
+            tree = holder / out.name
+            tree.mkdir()
+            build(tree)
+            if made:
+                with contextlib.suppress(OSError):
+                    os.rename(tree, out)  # refused if `out` appeared meanwhile and holds files: then join it
+                    return out
+            _move_into(tree, out, files)
+        finally:
+            shutil.rmtree(holder, ignore_errors=True)
+    except BaseException:
+        _remove_empty(made)
+        raise
+    return out
+
+
 def write_outputs(res: FuseResult, out_dir: str | os.PathLike, stages: StageSettings) -> dict[str, Path]:
-    """Run the shared stages and write the canonical table `<out>/<scene>.parquet` plus the scan-rate tracks
-    `<out>/scan_rate/<scene>.parquet` (for `trajkit eval-tracks`), each atomically."""
-    out = ensure_writable_dir(out_dir)
+    """Run the shared stages and write the canonical table `<out>/<scene>.parquet` with its scan-rate tracks
+    `<out>/scan_rate/<scene>.parquet` (for `trajkit eval-tracks`) as one unit: both new, or both as they were."""
     table = build_table(res.tracks, stages, res.meta)
-    ensure_writable_dir(out / SCAN_RATE_DIR)
-    scan_path = out / SCAN_RATE_DIR / f"{res.scene}.parquet"
-    with atomic_path(scan_path) as tmp:
-        pq.write_table(pa.Table.from_pandas(res.scan_tracks, preserve_index=False), tmp, compression="zstd")
-    path = write_table(table, out / f"{res.scene}.parquet")
-    return {"table": path, "scan_tracks": scan_path}
+    scan_rel = Path(SCAN_RATE_DIR) / f"{res.scene}.parquet"
+    table_rel = Path(f"{res.scene}.parquet")
+
+    def build(stage: Path) -> None:
+        """Write both files under `stage`, laid out as in `<out>`."""
+        with atomic_path(stage / scan_rel) as tmp:
+            pq.write_table(pa.Table.from_pandas(res.scan_tracks, preserve_index=False), tmp, compression="zstd")
+        write_table(table, stage / table_rel)
+
+    out = publish(out_dir, [scan_rel, table_rel], build)  # the companion first: the main table is the commit
+    return {"table": out / table_rel, "scan_tracks": out / scan_rel}
 
 
 def fuse_lidar(bag: str | os.PathLike, out_dir: str | os.PathLike, spec_path: str | os.PathLike | None = None

@@ -21,7 +21,7 @@ from scipy.optimize import linear_sum_assignment
 
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
-from trajkit.robot.bags import BagReader, stamp_ns
+from trajkit.robot.bags import BagReader, scene_name, stamp_ns
 from trajkit.robot.fusion import SCAN_RATE_DIR, FuseSpec, load_spec
 
 
@@ -106,7 +106,7 @@ def evaluate(bag: str | os.PathLike, tracks_dir: str | os.PathLike, spec: FuseSp
     spec = spec or load_spec()
     radius = radius_m if radius_m is not None else spec.perception.output_radius_m
     bag = Path(bag)
-    scene = bag.name[: -len(".bag")] if bag.name.endswith(".bag") else bag.name
+    scene = scene_name(bag)
     truth = read_truth(bag, spec)
     st = read_scan_tracks(tracks_dir, scene)
     cow_labels = {k for k, v in spec.class_map.items() if v == cls}
