@@ -122,8 +122,11 @@ def wheel_venv(tmp_path_factory) -> Path:
     """A fresh venv with trajkit installed from its wheel (not editable); its dependencies come from this
     environment's site-packages through a path entry (so nothing downloads, and the editable finder stays out)."""
     tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"  # build from a copy: setuptools leaves build/ and *.egg-info in the tree it builds
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "out", "runs", "build", "*.egg-info",
+                                                             "__pycache__", ".*_cache"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(tmp),
-                    str(ROOT)], check=True, capture_output=True)
+                    str(src)], check=True, capture_output=True)
     wheel = next(tmp.glob("trajkit-*.whl"))
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)

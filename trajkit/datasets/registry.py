@@ -7,15 +7,12 @@ from __future__ import annotations
 import importlib
 import pkgutil
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
-from trajkit.core.errors import TrajkitError
+from trajkit.core.registry import Registry
 
-R = TypeVar("R", bound=type["DatasetReader"])
-_READERS: dict[str, type[DatasetReader]] = {}
 _NOT_READERS = {"registry", "pipeline", "geometry", "samples"}
 """Modules of trajkit.datasets that hold no reader (skipped by the discovery import)."""
 
@@ -58,37 +55,22 @@ class DatasetReader(ABC):
         return []
 
 
-def register_reader(name: str) -> Callable[[R], R]:
-    """Class decorator: register a DatasetReader under `name`."""
-
-    def deco(cls: R) -> R:
-        if name in _READERS and _READERS[name] is not cls:
-            raise ValueError(f"reader name {name!r} registered twice")
-        cls.name = name
-        _READERS[name] = cls
-        return cls
-
-    return deco
-
-
-def _load_builtin() -> None:
-    """Import every reader module of this package (each registers itself)."""
+def _reader_modules() -> list[str]:
+    """Every module of this package that may hold a reader (each registers itself on import)."""
     pkg = importlib.import_module("trajkit.datasets")
-    for info in pkgutil.iter_modules(pkg.__path__):
-        if info.name not in _NOT_READERS:
-            importlib.import_module(f"trajkit.datasets.{info.name}")
+    return [f"trajkit.datasets.{i.name}" for i in pkgutil.iter_modules(pkg.__path__) if i.name not in _NOT_READERS]
+
+
+_READERS: Registry[type[DatasetReader]] = Registry("reader", _reader_modules)
+register_reader = _READERS.register
+"""Class decorator: register a DatasetReader under the name specs give as `reader = "..."`."""
 
 
 def reader_names() -> list[str]:
-    """Registered reader names, sorted."""
-    _load_builtin()
-    return sorted(_READERS)
+    """Registered reader names."""
+    return _READERS.names()
 
 
 def get_reader(name: str, source: str = "spec") -> DatasetReader:
     """A new instance of the reader registered as `name`; an unknown one is an error naming `source`."""
-    _load_builtin()
-    try:
-        return _READERS[name]()
-    except KeyError:
-        raise TrajkitError(f"{source}: unknown reader {name!r}; known: {', '.join(sorted(_READERS))}") from None
+    return _READERS.get(name, source)()

@@ -2,58 +2,29 @@
 
 from __future__ import annotations
 
-import importlib
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from trajkit.core import resources
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import read_toml
+from trajkit.core.registry import Registry
 from trajkit.models.base import TrajectoryModel, check_config, read_model_meta
 from trajkit.models.training import TrainConfig
 
-M = TypeVar("M", bound=type[TrajectoryModel])
-_REGISTRY: dict[str, type[TrajectoryModel]] = {}
-
-
-def register(name: str) -> Callable[[M], M]:
-    """Class decorator: register a TrajectoryModel subclass under `name`."""
-
-    def deco(cls: M) -> M:
-        if name in _REGISTRY and _REGISTRY[name] is not cls:
-            raise ValueError(f"model name {name!r} registered twice")
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
 BUILTIN = ("ctrv", "red", "response_rnn", "social_lstm")
-"""The built-in model modules of trajkit.models, imported on first look-up so that they register themselves (by
-importlib, not an import statement: the models import this registry, not the other way round)."""
+"""The built-in model modules of trajkit.models, imported on first look-up so that they register themselves."""
 
-
-def _load_builtin() -> None:
-    """Import the built-in model modules so that they register themselves."""
-    for mod in BUILTIN:
-        importlib.import_module(f"trajkit.models.{mod}")
-
-
-def names() -> list[str]:
-    """Registered model names, in registration order."""
-    _load_builtin()
-    return list(_REGISTRY)
+_MODELS: Registry[type[TrajectoryModel]] = Registry("model", lambda: (f"trajkit.models.{m}" for m in BUILTIN))
+register = _MODELS.register
+"""Class decorator: register a TrajectoryModel subclass under a name (`@registry.register("red")`)."""
+names = _MODELS.names
+"""Registered model names, in registration order."""
 
 
 def get(name: str) -> type[TrajectoryModel]:
     """The model class registered as `name`; an unknown name is an error listing the known ones."""
-    _load_builtin()
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise TrajkitError(f"unknown model {name!r}; known: {', '.join(_REGISTRY) or '(none)'}") from None
+    return _MODELS.get(name)
 
 
 CONFIG_SECTIONS = ("model", "train", "quick")
