@@ -183,3 +183,11 @@ def test_bench_cache_is_not_reused_by_other_code(data, tmp_path, monkeypatch):
     assert cached() == [False] and cached() == [True]
     monkeypatch.setattr(benchmark, "package_hash", lambda: "other code")
     assert cached() == [False]
+
+
+def test_bad_input_leaves_no_output_folder(tmp_path):
+    for cmd in (["train", "--model", "red"], ["bench", "--models", "red", "--horizons", "8"]):
+        out = tmp_path / "new" / "out"
+        r = _run(*cmd, "--data", str(tmp_path / "missing"), "--out", str(out))
+        assert r.exit_code == 2, r.output
+        assert not (tmp_path / "new").exists(), cmd

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import ensure_writable_dir, write_text_atomic
+from trajkit.core.io import check_writable, ensure_writable_dir, write_text_atomic
 from trajkit.eval.evaluation import evaluate_model, markdown_table, summarise
 from trajkit.models import registry
 from trajkit.models.training import train_config_for
@@ -25,12 +25,13 @@ def train_named(name: str, data: str | Path, obs_len: int, pred_len: int, out: s
 
     cls = registry.get(name)
     sections = registry.load_config(name, config_path)
-    out = ensure_writable_dir(out)
+    out = check_writable(out)  # created once the data are known good: a bad input leaves no empty folder
     cfg = train_config_for(name, sections, seed=seed, device=device, out_dir=str(out), resume=resume, **overrides)
     ws = load_windows(data, WindowSpec(obs_len, pred_len))
     splits = split_windows(ws)
     if len(splits.train) == 0:
         raise TrajkitError(f"{data}: no training windows outside the test fold for {obs_len}+{pred_len} steps")
+    ensure_writable_dir(out)
     model = cls(sections["model"])
     t0 = time.perf_counter()
     history = model.fit(splits.train, splits.val, cfg)

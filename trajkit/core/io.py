@@ -1,4 +1,5 @@
-"""Atomic file output: write to a temporary file beside the target, then rename, so no partial output is left."""
+"""Atomic output: a file is written to a temporary beside the target, then renamed; a folder or a set of files in a
+folder appears whole or not at all; a failure leaves no partial output and no folder made for it."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import os
 import shutil
 import tempfile
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -47,21 +48,12 @@ def check_writable(path: str | os.PathLike) -> Path:
     return p
 
 
-def _missing_parents(p: Path) -> list[Path]:
-    """The folders from `p` upwards that do not exist yet (deepest first)."""
-    out = []
-    while not p.exists() and p.parent != p:
-        out.append(p)
-        p = p.parent
-    return out
-
-
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; on success rename it onto `target`, else delete it (and the
     folders made for it)."""
     target = Path(target)
-    made = _missing_parents(target.parent)
+    made = _missing_dirs(target.parent)
     ensure_writable_dir(target.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
@@ -73,9 +65,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
-        for d in made:
-            with contextlib.suppress(OSError):
-                d.rmdir()
+        _remove_empty(made)
         raise
 
 
@@ -114,3 +104,74 @@ def write_text_atomic(target: str | os.PathLike, text: str) -> Path:
     with atomic_path(target) as tmp:
         tmp.write_text(text)
     return Path(target)
+
+
+def _missing_dirs(p: Path) -> list[Path]:
+    """The folders from `p` upwards that do not exist yet, deepest first (removed again if a write fails)."""
+    out = []
+    while not p.exists() and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    """Remove the folders a failed write made (deepest first), unless something else was put in them meanwhile."""
+    for d in dirs:
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def _move_into(stage: Path, out: Path, files: list[Path]) -> None:
+    """Move the staged `files` into the existing folder `out` in order, each by one rename onto its old version;
+    if a move fails, those already done are undone (old versions put back), so the old set stays whole."""
+    done: list[tuple[Path, Path | None]] = []  # (moved-to path, backup of its old version or None)
+    made = [d for rel in files for d in _missing_dirs((out / rel).parent)]
+    try:
+        for rel in files:
+            dst, backup = out / rel, None
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            if dst.exists():  # a hard link keeps the old version in place until the new one replaces it
+                backup = stage / ".old" / rel
+                backup.parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    os.link(dst, backup)
+                except OSError:  # a file system without hard links
+                    shutil.copy2(dst, backup)
+            os.replace(stage / rel, dst)
+            done.append((dst, backup))
+    except BaseException:
+        for dst, backup in reversed(done):
+            with contextlib.suppress(OSError):
+                if backup is None:
+                    dst.unlink()
+                else:
+                    os.replace(backup, dst)
+        _remove_empty(made)
+        raise
+
+
+def publish_files(out_dir: str | os.PathLike, files: list[Path], build: Callable[[Path], None]) -> Path:
+    """Write `files` (relative paths, main file last) into `out_dir` whole or not at all, keeping its other files:
+    `build(stage)` writes them in a hidden folder beside (new `out_dir`: one rename) or inside it (then moved in
+    order, so no reader sees a new main file with old companions). A failure changes nothing and leaves no folder."""
+    out = Path(out_dir)
+    made = _missing_dirs(out)
+    try:
+        base = ensure_writable_dir(out.parent if made else out)
+        holder = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=base))
+        try:
+            tree = holder / out.name
+            tree.mkdir()
+            build(tree)
+            if made:
+                with contextlib.suppress(OSError):
+                    os.rename(tree, out)  # refused if `out` appeared meanwhile and holds files: then join it
+                    return out
+            _move_into(tree, out, files)
+        finally:
+            shutil.rmtree(holder, ignore_errors=True)
+    except BaseException:
+        _remove_empty(made)
+        raise
+    return out

@@ -20,7 +20,7 @@ import pandas as pd
 
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import atomic_dir, ensure_writable_dir, write_text_atomic
+from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_text_atomic
 from trajkit.eval.evaluation import METRICS, evaluate_model, summarise
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
@@ -133,7 +133,7 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
 
 def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     """Train/load and evaluate every model for every horizon; return results, timings and the Table 1 layout."""
-    out = ensure_writable_dir(cfg.out)
+    out = check_writable(cfg.out)  # made when the first file is written: a bad input leaves no empty folder
     cache = Path(cfg.cache) if cfg.cache else out / "models"
     results: list[dict[str, Any]] = []
     timings: list[dict[str, Any]] = []

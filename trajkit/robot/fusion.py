@@ -9,13 +9,9 @@ written from odometry as the controlled agent. Spec: pipelines/arath.toml.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import shutil
-import tempfile
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +21,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trajkit.core import resources
+from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import atomic_path, ensure_writable_dir, read_toml
+from trajkit.core.io import atomic_path, publish_files, read_toml
 from trajkit.core.progress import progress
 from trajkit.robot import poses
 from trajkit.robot.bags import BagReader, cloud_to_xyz, scene_name, stamp_ns
@@ -55,6 +52,8 @@ STAGE_NAMES = ("read", "decode", "crop", "ground", "cluster", "centres", "associ
 class Topics:
     """Topic names read from the bag."""
 
+    __pydantic_config__ = STRICT
+
     cloud: str = "/velodyne_points"
     detections: str = "/camera/detections"
     camera_info: str = "/camera/camera_info"
@@ -76,33 +75,43 @@ class FuseSpec:
     skip_empty_scans: bool = False
 
 
-def _build(cls: type, table: dict[str, Any], where: str) -> Any:
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise TrajkitError(f"{where}: unknown key(s) {unknown}; known: {', '.join(sorted(names - {'extra'}))}")
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
-    return cls(**kw)
+@dataclass
+class FusePipeline:
+    """The [pipeline] table of an ARATH spec."""
+
+    __pydantic_config__ = STRICT
+
+    skip_empty_scans: bool = False
+
+
+SPEC_TABLES = ("pipeline", "topics", "perception", "tracking", "classes", "stages")
 
 
 def load_spec(path: str | os.PathLike | None = None) -> FuseSpec:
-    """Read an ARATH pipeline spec (TOML); missing tables keep their defaults; unknown keys are errors."""
+    """Read an ARATH pipeline spec (TOML, default the packaged pipelines/arath.toml), every table typed
+    (trajkit.core.config); missing tables keep their defaults; a problem names the file, the table and the key."""
     p = Path(path) if path is not None else resources.packaged("pipelines", "arath")
     raw = read_toml(p, "pipeline spec")
+    unknown = sorted(set(raw) - set(SPEC_TABLES))
+    if unknown:
+        raise TrajkitError(f"{p}: unknown table(s) {unknown}; known: {', '.join(SPEC_TABLES)}")
+    src = str(p)
     spec = FuseSpec(
-        topics=_build(Topics, raw.get("topics", {}), f"{p} [topics]"),
-        perception=_build(PerceptionSettings, raw.get("perception", {}), f"{p} [perception]"),
-        tracking=_build(TrackerSettings, raw.get("tracking", {}), f"{p} [tracking]"),
-        stages=_build(StageSettings, raw.get("stages", {}), f"{p} [stages]"),
-        class_map=dict(raw.get("classes", {"cow": "cow"})),
-        skip_empty_scans=bool(raw.get("pipeline", {}).get("skip_empty_scans", False)),
+        topics=parse(Topics, raw.get("topics"), src, "topics"),
+        perception=parse(PerceptionSettings, raw.get("perception"), src, "perception"),
+        tracking=parse(TrackerSettings, raw.get("tracking"), src, "tracking"),
+        stages=parse(StageSettings, raw.get("stages"), src, "stages"),
+        class_map=parse(dict[str, str], raw.get("classes", {"cow": "cow"}), src, "classes"),
+        skip_empty_scans=parse(FusePipeline, raw.get("pipeline"), src, "pipeline").skip_empty_scans,
     )
     bad = sorted(v for v in spec.class_map.values() if v not in AGENT_TYPES)
     if bad:
-        raise TrajkitError(f"{p} [classes]: unknown agent type(s) {bad}; known: {', '.join(AGENT_TYPES)}")
-    spec.perception.check()
-    spec.tracking.check()
-    spec.stages.check()
+        raise TrajkitError(f"{p}: [classes] unknown agent type(s) {bad}; known: {', '.join(AGENT_TYPES)}")
+    for table, settings in (("perception", spec.perception), ("tracking", spec.tracking), ("stages", spec.stages)):
+        try:
+            settings.check()
+        except TrajkitError as e:
+            raise TrajkitError(f"{p}: [{table}] {e}") from None
     return spec
 
 
@@ -389,77 +398,6 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
     return FuseResult(scene, tracks, scan_tracks, meta, tm, n_scans, n_points)
 
 
-def _missing_dirs(p: Path) -> list[Path]:
-    """The folders from `p` upwards that do not exist yet, deepest first (removed again if a write fails)."""
-    out = []
-    while not p.exists() and p.parent != p:
-        out.append(p)
-        p = p.parent
-    return out
-
-
-def _remove_empty(dirs: list[Path]) -> None:
-    """Remove the folders a failed write made (deepest first), unless something else was put in them meanwhile."""
-    for d in dirs:
-        with contextlib.suppress(OSError):
-            d.rmdir()
-
-
-def _move_into(stage: Path, out: Path, files: list[Path]) -> None:
-    """Move the staged `files` into the existing folder `out` in order, each by one rename onto its old version;
-    if a move fails, those already done are undone (old versions put back), so the old set stays whole."""
-    done: list[tuple[Path, Path | None]] = []  # (moved-to path, backup of its old version or None)
-    made = [d for rel in files for d in _missing_dirs((out / rel).parent)]
-    try:
-        for rel in files:
-            dst, backup = out / rel, None
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            if dst.exists():  # a hard link keeps the old version in place until the new one replaces it
-                backup = stage / ".old" / rel
-                backup.parent.mkdir(parents=True, exist_ok=True)
-                try:
-                    os.link(dst, backup)
-                except OSError:  # a file system without hard links
-                    shutil.copy2(dst, backup)
-            os.replace(stage / rel, dst)
-            done.append((dst, backup))
-    except BaseException:
-        for dst, backup in reversed(done):
-            with contextlib.suppress(OSError):
-                if backup is None:
-                    dst.unlink()
-                else:
-                    os.replace(backup, dst)
-        _remove_empty(made)
-        raise
-
-
-def publish(out_dir: str | os.PathLike, files: list[Path], build: Callable[[Path], None]) -> Path:
-    """Write `files` (relative paths, main file last) into `out_dir` whole or not at all, keeping its other files:
-    `build(stage)` writes them in a hidden folder beside (new `out_dir`: one rename) or inside it (then moved in
-    order, so no reader sees a new main file with old companions). A failure changes nothing and leaves no folder."""
-    out = Path(out_dir)
-    made = _missing_dirs(out)
-    try:
-        base = ensure_writable_dir(out.parent if made else out)
-        holder = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=base))
-        try:
-            tree = holder / out.name
-            tree.mkdir()
-            build(tree)
-            if made:
-                with contextlib.suppress(OSError):
-                    os.rename(tree, out)  # refused if `out` appeared meanwhile and holds files: then join it
-                    return out
-            _move_into(tree, out, files)
-        finally:
-            shutil.rmtree(holder, ignore_errors=True)
-    except BaseException:
-        _remove_empty(made)
-        raise
-    return out
-
-
 def write_outputs(res: FuseResult, out_dir: str | os.PathLike, stages: StageSettings) -> dict[str, Path]:
     """Run the shared stages and write the canonical table `<out>/<scene>.parquet` with its scan-rate tracks
     `<out>/scan_rate/<scene>.parquet` (for `trajkit eval-tracks`) as one unit: both new, or both as they were."""
@@ -473,7 +411,7 @@ def write_outputs(res: FuseResult, out_dir: str | os.PathLike, stages: StageSett
             pq.write_table(pa.Table.from_pandas(res.scan_tracks, preserve_index=False), tmp, compression="zstd")
         write_table(table, stage / table_rel)
 
-    out = publish(out_dir, [scan_rel, table_rel], build)  # the companion first: the main table is the commit
+    out = publish_files(out_dir, [scan_rel, table_rel], build)  # the companion first: the main table is the commit
     return {"table": out / table_rel, "scan_tracks": out / scan_rel}
 
 
