@@ -142,3 +142,22 @@ def test_real_sdd_29_97_rows_interpolate_the_annotations(tmp_path, sdd_root):
         np.testing.assert_allclose(rows["y"], -np.interp(rows["t"], ts, a["v"]) * scale, atol=1e-9)
         checked += len(rows)
     assert checked == len(t.df) > 500
+
+
+def test_default_scenes_are_the_papers_where_present_else_every_video(tmp_path):
+    from click.testing import CliRunner
+
+    from trajkit.cli import main
+
+    root = write_synthetic_sdd(tmp_path / "sdd", {"hyang_0": 0.035, "quad_0": 0.045}, n_agents=3, n_frames=200)
+    r = CliRunner().invoke(main, ["run", "sdd", "--root", str(root), "--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    meta = read_table(tmp_path / "a" / "sdd.parquet").meta
+    assert [s["scene"] for s in meta["sources"]] == ["hyang_0"]  # the paper's subset, where present
+    assert "hyang_1" in meta["dropped"]["missing_videos"] and "scenes_chosen" not in meta["pipeline"]
+    (root / "hyang" / "video0" / "annotations.txt").unlink()
+    r = CliRunner().invoke(main, ["run", "sdd", "--root", str(root), "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    assert "scenes: all (none of the spec's scenes is under the root): 1 read (quad_0)" in r.output
+    meta = read_table(tmp_path / "b" / "sdd.parquet").meta
+    assert [s["scene"] for s in meta["sources"]] == ["quad_0"] and meta["pipeline"]["scenes_chosen"].startswith("all")
