@@ -22,6 +22,16 @@ from trajkit.models.kernels.grouped import (
 from trajkit.models.response_rnn.graph import GraphPlan, _incidence, _incidence_index
 
 
+def _kept(full: bool, active: torch.Tensor, new: tuple[torch.Tensor, torch.Tensor],
+          old: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The LSTM state (h, c): the new one on active rows, the old one elsewhere (inactive nodes and edges keep their
+    state); `full` says every row is active (no masking needed)."""
+    if full:
+        return new
+    keep = active[:, None]
+    return torch.where(keep, new[0], old[0]), torch.where(keep, new[1], old[1])
+
+
 def _tiny(x: torch.Tensor, w_rows: torch.Tensor, b_rows: torch.Tensor) -> torch.Tensor:
     """Per-row affine map of a 2-wide input: x [..., R, 2], w_rows [R, 2, O], b_rows [R, O] -> [..., R, O]."""
     return torch.addcmul(torch.addcmul(b_rows, x[..., 0:1], w_rows[:, 0]), x[..., 1:2], w_rows[:, 1])
@@ -156,11 +166,7 @@ class ResponseRNNNet(torch.nn.Module):
             h_e, c_e, h_n, c_n = state
             h1, c1 = lstm_pointwise(bank.mm(torch.cat([emb_e, h_e, ones_e], dim=1), w_e), c_e, he, inplace,
                                     self.fused)
-            if full_e[t]:
-                h_e, c_e = h1, c1
-            else:
-                keep = act[t][:, None]
-                h_e, c_e = torch.where(keep, h1, h_e), torch.where(keep, c1, c_e)
+            h_e, c_e = _kept(full_e[t], act[t], (h1, c1), (h_e, c_e))
             # attention of each node over its active outgoing spatial edges (scores scaled by m / sqrt(d_e))
             h_t = h_e.index_select(0, plan.temporal_row)
             vals = h_e.index_select(0, nbr_flat).view(rn, d_nbr, he)  # [Rn, D, He]
@@ -173,11 +179,7 @@ class ResponseRNNNet(torch.nn.Module):
             emb_h = torch.relu(node.mm(torch.cat([h_t, attended, ones_nh], dim=1), w_nh))
             h2, c2 = lstm_pointwise(node.mm(torch.cat([emb_x, emb_h, h_n, ones_n], dim=1), w_n), c_n, hn, inplace,
                                     self.fused)
-            if full_n[t]:
-                h_n, c_n = h2, c2
-            else:
-                keep_n = act_nodes[t][:, None]
-                h_n, c_n = torch.where(keep_n, h2, h_n), torch.where(keep_n, c2, c_n)
+            h_n, c_n = _kept(full_n[t], act_nodes[t], (h2, c2), (h_n, c_n))
             state[:] = [h_e, c_e, h_n, c_n]
 
         if start is None:
