@@ -6,7 +6,7 @@ Latency: median over `--calls` predict() calls on one window (observe 20, predic
 full-size weights (latency does not depend on their values). Three ways to run the same model, before to after:
 `torch, impl=loop` (one LSTM call per type pair per step), `torch, impl=grouped` (all type pairs in one call per
 step, a Python loop over steps) and `fused` (the default: the whole roll-out in one C++ call,
-trajkit/models/fused_rollout.cpp).
+trajkit/models/kernels/fused_rollout.cpp).
 
     PYTHONPATH=$PWD python bench/latency_graph.py [--threads 1] [--calls 100] [--quick]
 """
@@ -22,9 +22,8 @@ from collections.abc import Callable
 import torch
 
 from trajkit.models import registry
-from trajkit.models.response_rnn import repeat_batch
 from trajkit.sim.scenes import crowd_batch
-from trajkit.table.batch import Batch
+from trajkit.table.batch import Batch, repeat_batch
 
 OBS, PRED = 20, 20
 TYPES = ["pedestrian", "biker", "car"]  # + the robot: 4 types, 16 ordered type pairs

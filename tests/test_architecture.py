@@ -156,3 +156,11 @@ def test_wheel_install_works_outside_the_repo(wheel_venv, tmp_path, sdd_root):
                          cwd=tmp_path, env=env, capture_output=True, text=True)
     assert ref.returncode == 0, ref.stderr
     assert (tmp_path / "OUT" / "sdd.parquet").read_bytes() == (tmp_path / "REF" / "sdd.parquet").read_bytes()
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "bench").glob("*.py")))
+def test_bench_scripts_import(script):
+    """The benchmarks are not timed tests, but they must still run against the current layout."""
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / script), "--help"], cwd=ROOT, capture_output=True,
+                       text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr[-2000:]
