@@ -1,28 +1,51 @@
 """The fused C++ roll-outs (trajkit/models/kernels/fused_rollout.cpp) compute what the torch path computes:
-predictions and seeded samples of ResponseRNN and Social-LSTM agree to 1e-5 on graphs with mixed types, gaps, padding, no robot, a
-radius, the padded layout and shared observed steps; a failed build falls back to the torch path with a warning."""
+predictions and seeded samples of ResponseRNN and Social-LSTM agree to 1e-5 on graphs with mixed types, gaps,
+padding, no robot, a radius, the padded layout and shared observed steps; a failed build falls back to the torch
+path with a warning, and fails these tests where a compiler is there; non-finite input positions are refused in
+both paths."""
 
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import pytest
 import torch
 
 from tests.test_response_rnn import _mixed_batch, _model
+from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
 from trajkit.models.kernels import fused, grouped
 from trajkit.models.response_rnn import RRNNPos, RRNNVel
 from trajkit.models.response_rnn import graph as rrnn_graph
 from trajkit.sim.scenes import crowd_batch
 
-needs_kernels = pytest.mark.skipif(fused.ops() is None, reason="fused kernels could not be built here")
+
+def require_kernels():
+    """torch.ops.trajkit with the fused kernels built. Skips the test where they cannot be built (no g++ on PATH) or
+    are turned off (TRAJKIT_FUSED=0); fails it, with the build error, where g++ is there and the build failed."""
+    if not fused.enabled():
+        pytest.skip("fused kernels turned off (TRAJKIT_FUSED=0)")
+    ops = fused.ops()
+    if ops is None:
+        if shutil.which("g++") is None:
+            pytest.skip("no C++ compiler (g++) on PATH: the fused kernels cannot be built here")
+        pytest.fail(f"the fused C++ kernels failed to build although g++ is on PATH:\n{fused.build_error()}",
+                    pytrace=False)
+    return ops
 
 
-def test_kernels_build_where_a_compiler_is():
-    if shutil.which("g++") is None:
-        pytest.skip("no g++ on this machine")
-    assert fused.ops() is not None
+@pytest.fixture
+def fused_kernels():
+    """The fused C++ kernels, built (require_kernels: skipped without a compiler, failed on a broken build)."""
+    return require_kernels()
+
+
+needs_kernels = pytest.mark.usefixtures("fused_kernels")
+
+
+def test_kernels_build_where_a_compiler_is(fused_kernels):
+    assert fused.ops() is fused_kernels
     with torch.inference_mode():
         assert fused.applies(torch.zeros(1))
     assert not fused.applies(torch.zeros(1))  # autograd on: training uses the torch path
@@ -106,8 +129,23 @@ def test_a_failed_build_falls_back_to_the_torch_path(monkeypatch):
     with pytest.warns(UserWarning, match="fused C\\+\\+ kernels unavailable.*no compiler"):
         got = model.predict(batch).params
     torch.testing.assert_close(got, expect, atol=1e-5, rtol=1e-5)
+    assert "no compiler" in fused.build_error()
     monkeypatch.setenv("TRAJKIT_FUSED", "0")
     assert fused.ops() is None and not fused.enabled()
+
+
+def test_a_failed_build_fails_the_kernel_tests_where_a_compiler_is(monkeypatch):
+    def broken() -> None:
+        raise RuntimeError("Error building extension: fused_rollout.cpp:1: error: expected ';'")
+
+    monkeypatch.setattr(fused, "_state", {})
+    monkeypatch.setattr(fused, "_build", broken)
+    monkeypatch.setattr(shutil, "which", lambda name: "/usr/bin/" + name)
+    with pytest.warns(UserWarning), pytest.raises(pytest.fail.Exception, match="(?s)g\\+\\+ is on PATH.*expected ';'"):
+        require_kernels()
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(pytest.skip.Exception, match="no C\\+\\+ compiler"):
+        require_kernels()
 
 
 @needs_kernels
@@ -180,3 +218,75 @@ def test_training_gradients_equal_with_and_without_the_fused_cell():
     fast, slow = _both(model, grads)
     for a, b in zip(fast, slow, strict=True):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+def _nan_model(name: str, path: str):
+    model = _model(RRNNVel) if name == "rrnn_vel" else _slstm()
+    model.net.fused = path == "fused"
+    return model
+
+
+@needs_kernels
+@pytest.mark.parametrize("path", ["fused", "torch"])
+@pytest.mark.parametrize("name", ["rrnn_vel", "slstm"])
+@pytest.mark.parametrize("value", [NAN, INF, -INF])
+@pytest.mark.parametrize("field", ["pos", "robot_pos observed", "robot_pos planned", "robot_future"])
+def test_a_non_finite_input_position_is_refused(field, value, name, path):
+    model = _nan_model(name, path)
+    batch = crowd_batch(2, 4, 6, 4, gaps=True, seed=1)
+    future = None
+    if field == "pos":
+        assert batch.mask[1, 2, 3]
+        batch.pos[1, 2, 3, 1] = value
+        match = r"non-finite observed position in the batch \(pos\[1, 2, 3\] = \(\S+, " + f"{value:g}" + r"\)\)"
+    elif field == "robot_future":
+        future = batch.robot_pos[:, batch.obs_len :].clone()
+        future[0, 2, 0] = value
+        match = r"non-finite planned robot position \(robot_future\[0, 2\] = \(" + f"{value:g}" + r", "
+    else:  # the robot's observed path, or its own plan (no robot_future given)
+        t = 4 if field == "robot_pos observed" else batch.obs_len + 1
+        assert batch.robot_mask[1, t]
+        batch.robot_pos[1, t] = value
+        match = rf"non-finite robot position in the batch \(robot_pos\[1, {t}\] = "
+    with pytest.raises(TrajkitError, match=match):
+        model.predict(batch, robot_future=future)
+    with pytest.raises(TrajkitError, match=match):
+        model.sample(batch, 2, robot_future=future, seed=1)
+
+
+@needs_kernels
+@pytest.mark.parametrize("path", ["fused", "torch"])
+@pytest.mark.parametrize("name", ["rrnn_vel", "slstm"])
+@pytest.mark.parametrize("value", [NAN, INF])
+def test_non_finite_values_where_nothing_is_present_are_ignored(value, name, path):
+    """Absent steps, the ground-truth future and a plan that robot_future replaces may hold anything: the
+    predictions equal those of the clean batch."""
+    model = _nan_model(name, path)
+    clean = crowd_batch(2, 4, 6, 4, gaps=True, seed=1)
+    clean.robot_mask[0, :3] = False  # the robot enters the first window late
+    clean.robot_pos[0, :3] = 0
+    assert (~clean.mask[:, :, : clean.obs_len]).any()
+    dirty = replace(clean, pos=torch.where(clean.mask[..., None], clean.pos, value),
+                    robot_pos=torch.where(clean.robot_mask[..., None], clean.robot_pos, value))
+    dirty.pos[:, :, clean.obs_len :] = value
+    assert fused.require_finite(clean) is clean
+    future = clean.robot_pos[:, clean.obs_len :].flip(1)
+    with_plan = replace(dirty, robot_pos=dirty.robot_pos.clone())
+    with_plan.robot_pos[:, clean.obs_len :] = value  # replaced by `future`
+    for batch, f in ((dirty, None), (with_plan, future)):
+        torch.testing.assert_close(model.predict(batch, robot_future=f).params,
+                                   model.predict(clean, robot_future=f).params, atol=0, rtol=0)
+        torch.testing.assert_close(model.sample(batch, 2, robot_future=f, seed=1),
+                                   model.sample(clean, 2, robot_future=f, seed=1), atol=0, rtol=0)
+
+
+def test_require_finite_names_the_first_bad_entry_and_counts_the_rest():
+    batch = crowd_batch(2, 3, 5, 4, seed=1)
+    batch.pos[0, 1, 2, 0] = NAN
+    batch.pos[1, 0, 4] = INF
+    batch.pos[1, 0, 6] = NAN  # the ground truth: not counted
+    with pytest.raises(TrajkitError, match=r"\(pos\[0, 1, 2\] = \(nan, \S+\); 1 more such entry\)"):
+        fused.require_finite(batch)

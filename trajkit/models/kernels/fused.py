@@ -5,7 +5,8 @@ Built on first use with torch's C++ extension loader (g++ and ninja; cached unde
 ~/.cache/torch_extensions, rebuilt when the source changes); `make setup` builds them once. The roll-outs serve
 predictions on the CPU in float32 without autograd (`applies`), the cell ResponseRNN's training on the CPU
 (`cell_applies`); other devices, and machines where the build fails, use the torch path, which computes the same
-numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off.
+numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off. `require_finite` refuses non-finite input
+positions before a prediction (both paths).
 """
 
 from __future__ import annotations
@@ -15,10 +16,16 @@ import os
 import platform
 import shutil
 import warnings
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
+
+from trajkit.core.errors import TrajkitError
+
+if TYPE_CHECKING:
+    from trajkit.table.batch import Batch
 
 SOURCE = Path(__file__).with_name("fused_rollout.cpp")
 _state: dict[str, Any] = {}
@@ -29,18 +36,30 @@ def enabled() -> bool:
     return os.environ.get("TRAJKIT_FUSED", "1") != "0"
 
 
-FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-mrecip=all", "-fopenmp"]
-"""Compiler flags: built for this machine's CPU (the build is cached per CPU model, see `_name`)."""
+FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fno-trapping-math", "-fopenmp"]
+"""Compiler flags: built for this machine's CPU (the build is cached per source, flags and CPU features, `_name`).
+
+IEEE float semantics, no -ffast-math: it brings -ffinite-math-only (NaN treated as impossible: NaN gates came out
+of the LSTM cell as 0.76, not NaN) and reassociation, which makes the numbers depend on the compiler's choices for
+the machine. -fno-math-errno (math functions need not set errno) and -fno-trapping-math (nothing relies on
+floating-point traps) change no result; the second lets GCC vectorise the LSTM cell's loop (std::floor in exp_).
+The sigmoid's division is written out (recip_, Newton steps) where -mrecip=all used an estimate instruction. Against
+the former `-ffast-math -mrecip=all` build, bench/latency_graph.py's latencies stayed within the machine's
+run-to-run spread (interleaved reruns: -0.4% to +2.2%; docs/zoo.md has the figures); plain -O3 without these two
+flags was 1.4-3.5x slower, and the former source without -ffast-math 1.3-3.1x."""
 
 
 def _name() -> str:
-    """The extension's name: one build per source and CPU feature set (a shared home directory may be mounted on
-    machines with different instruction sets, and the build uses -march=native)."""
+    """The extension's name: one build per source, compiler flags and CPU feature set (a shared home directory may be
+    mounted on machines with different instruction sets, and the build uses -march=native; a build with other FLAGS
+    is never reused)."""
     try:
-        flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+        cpu = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
     except OSError:
-        flags = platform.processor()
-    return "trajkit_fused_" + hashlib.sha1(flags.encode()).hexdigest()[:8]
+        cpu = platform.processor()
+    key = hashlib.sha1(SOURCE.read_bytes())
+    key.update("\0".join([cpu, *FLAGS]).encode())
+    return "trajkit_fused_" + key.hexdigest()[:8]
 
 
 def _build() -> Any:
@@ -57,7 +76,7 @@ def _build() -> Any:
 
 def ops() -> Any | None:
     """torch.ops.trajkit with the fused kernels, building them on first use; None when disabled or the build failed
-    (warned once, with the reason)."""
+    (warned once, with the reason; `build_error` keeps it)."""
     if not enabled():
         return None
     if "ops" not in _state:
@@ -65,6 +84,7 @@ def ops() -> Any | None:
             _state["ops"] = _build()
         except Exception as exc:  # no compiler, no ninja, a failed build: the torch path still works
             _state["ops"] = None
+            _state["error"] = f"{type(exc).__name__}: {exc}"
             warnings.warn(f"trajkit: fused C++ kernels unavailable, using the torch path ({exc})", stacklevel=2)
     return _state["ops"]
 
@@ -78,6 +98,48 @@ def cell_applies(x: torch.Tensor) -> bool:
 def applies(x: torch.Tensor) -> bool:
     """Whether a fused roll-out (no backward) may run on `x`: as `cell_applies`, with autograd off."""
     return not torch.is_grad_enabled() and cell_applies(x)
+
+
+def build_error() -> str | None:
+    """Why the last build attempt failed (the exception, with the compiler's output), or None."""
+    return _state.get("error")
+
+
+def _first_bad(bad: torch.Tensor, values: torch.Tensor, what: str, field: str) -> None:
+    """Raise for the first True of `bad` (the entries of `values` [..., 2] that must be finite and are not)."""
+    if not bool(bad.any()):
+        return
+    idx = [int(i) for i in bad.nonzero()[0]]
+    value = ", ".join(f"{float(v):g}" for v in values[tuple(idx)].reshape(-1))
+    n = int(bad.sum())
+    more = f"; {n - 1} more such entr{'y' if n == 2 else 'ies'}" if n > 1 else ""
+    raise TrajkitError(f"non-finite {what} ({field}[{', '.join(map(str, idx))}] = ({value}){more}): "
+                       "positions must be finite where the agent is present")
+
+
+def require_finite(batch: Batch, robot_future: torch.Tensor | None = None) -> Batch:
+    """The batch a prediction may use, or a TrajkitError naming the field and the entry of a non-finite input: the
+    positions of present agents at observed steps (batch.pos where batch.mask, t < obs_len), the robot's path where
+    it is present (batch.robot_pos where batch.robot_mask; only its observed steps when `robot_future` replaces the
+    plan) and a planned `robot_future` [B, pred_len, 2]. Both the fused kernels and the torch path would otherwise
+    return garbage or NaN.
+
+    Absent steps may hold anything, and so may the batch's future positions (the ground truth, never read by a
+    prediction): non-finite values there are returned as 0 (the Batch's convention for absent steps), since the
+    models' masking multiplies by 0 and NaN * 0 is NaN. A finite batch is returned as it is (two checks)."""
+    if robot_future is not None:
+        _first_bad(~torch.isfinite(robot_future).all(-1), robot_future, "planned robot position", "robot_future")
+    pos_ok = torch.isfinite(batch.pos).all(-1)  # [B, N, T]
+    robot_ok = torch.isfinite(batch.robot_pos).all(-1)  # [B, T]
+    if bool(pos_ok.all()) and bool(robot_ok.all()):
+        return batch
+    obs = batch.obs_len
+    _first_bad(batch.mask[:, :, :obs] & ~pos_ok[:, :, :obs], batch.pos, "observed position in the batch", "pos")
+    robot_read = batch.robot_mask if robot_future is None else batch.robot_mask[:, :obs]
+    _first_bad(robot_read & ~robot_ok[:, : robot_read.shape[1]], batch.robot_pos, "robot position in the batch",
+               "robot_pos")
+    return replace(batch, pos=torch.where(pos_ok[..., None], batch.pos, 0.0),
+                   robot_pos=torch.where(robot_ok[..., None], batch.robot_pos, 0.0))
 
 
 if __name__ == "__main__":  # `python -m trajkit.models.kernels.fused`: build now (make setup)

@@ -22,8 +22,9 @@ using at::Tensor;
 
 // e^x for float32 to about 2 ulp, written out (Cody-Waite reduction by ln 2, degree-6 polynomial on
 // [-ln2/2, ln2/2], exponent bits for 2^n) so that the compiler inlines and vectorises it inside the loops.
+// Clamped to [-87, 87] (a sigmoid's 1 + e^x then stays below 2^126, the range of recip_).
 inline float exp_(float x) {
-  x = std::min(std::max(x, -87.0f), 88.0f);
+  x = std::min(std::max(x, -87.0f), 87.0f);
   const float n = std::floor(x * 1.44269504088896341f + 0.5f);
   const float r = (x - n * 0.693359375f) + n * 2.12194440e-4f;
   float p = 1.9875691500e-4f;
@@ -39,7 +40,23 @@ inline float exp_(float x) {
   return p * scale;
 }
 
-inline float sigmoid(float x) { return 1.0f / (1.0f + exp_(-x)); }
+// 1 / x for x in [1, 2^126), within 1 ulp (2 without FMA), in plain float operations: a bit-trick first guess
+// (relative error under 5.1%) and three Newton steps (error squared each). IEEE division (vdivps) would be exact
+// but is the slowest instruction of the LSTM cell (five per unit, about half its time); -ffast-math's -mrecip=all
+// replaced it with an estimate instruction, which needs -ffinite-math-only and so loses IEEE semantics (see
+// fused.py FLAGS).
+inline float recip_(float x) {
+  int32_t bits;
+  std::memcpy(&bits, &x, sizeof bits);
+  bits = 0x7EF311C3 - bits;
+  float y;
+  std::memcpy(&y, &bits, sizeof y);
+  y = y * (2.0f - x * y);
+  y = y * (2.0f - x * y);
+  return y * (2.0f - x * y);
+}
+
+inline float sigmoid(float x) { return recip_(1.0f + exp_(-x)); }
 inline float tanh_(float x) { return 2.0f * sigmoid(2.0f * x) - 1.0f; }
 
 // The LSTM cell at unit k of a row: activated gates (order i, f, o, g) from the pre-activation gates g [4H], the
