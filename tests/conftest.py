@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,8 @@ def sdd_root(shared_data: Path) -> Path:
     """The shared SDD folder (holding H_SDD.txt); skips when absent."""
     p = shared_data / "sdd"
     if not (p / "H_SDD.txt").is_file():
+        if os.environ.get("TRAJKIT_DATA"):  # asked for explicitly: a missing part is a failure, not a skip
+            pytest.fail(f"TRAJKIT_DATA={os.environ['TRAJKIT_DATA']} has no SDD data (sdd/H_SDD.txt)")
         pytest.skip(f"no SDD data at {p}")
     return p
 

@@ -19,6 +19,7 @@ from trajkit.models.kernels import fused, grouped
 from trajkit.models.response_rnn import RRNNPos, RRNNVel
 from trajkit.models.response_rnn import graph as rrnn_graph
 from trajkit.sim.scenes import crowd_batch
+from trajkit.table.batch import require_finite
 
 
 def require_kernels():
@@ -272,7 +273,7 @@ def test_non_finite_values_where_nothing_is_present_are_ignored(value, name, pat
     dirty = replace(clean, pos=torch.where(clean.mask[..., None], clean.pos, value),
                     robot_pos=torch.where(clean.robot_mask[..., None], clean.robot_pos, value))
     dirty.pos[:, :, clean.obs_len :] = value
-    assert fused.require_finite(clean) is clean
+    assert require_finite(clean) is clean
     future = clean.robot_pos[:, clean.obs_len :].flip(1)
     with_plan = replace(dirty, robot_pos=dirty.robot_pos.clone())
     with_plan.robot_pos[:, clean.obs_len :] = value  # replaced by `future`
@@ -289,4 +290,4 @@ def test_require_finite_names_the_first_bad_entry_and_counts_the_rest():
     batch.pos[1, 0, 4] = INF
     batch.pos[1, 0, 6] = NAN  # the ground truth: not counted
     with pytest.raises(TrajkitError, match=r"\(pos\[0, 1, 2\] = \(nan, \S+\); 1 more such entry\)"):
-        fused.require_finite(batch)
+        require_finite(batch)

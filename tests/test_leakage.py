@@ -84,3 +84,24 @@ def test_window_contents_do_not_depend_on_the_future():
     assert torch.equal(a.pos[:, :, :obs], b.pos[:, :, :obs]) and torch.equal(a.mask[:, :, :obs], b.mask[:, :, :obs])
     assert torch.equal(a.target, b.target) and torch.equal(a.types, b.types) and torch.equal(a.agent_id, b.agent_id)
     assert not torch.equal(a.pos[:, :, obs:], b.pos[:, :, obs:])
+
+
+@pytest.mark.parametrize("name", registry.names())
+def test_non_finite_inputs_are_a_clear_error(name, splits):
+    """Every model refuses a NaN observed position or a NaN planned robot position, naming the field."""
+    from trajkit.core.errors import TrajkitError
+
+    model = registry.get(name)()
+    model.fit(splits.train, splits.val, TrainConfig(epochs=1, max_train_windows=16, max_val_windows=8, batch_size=16))
+    batch = splits.test.batch(range(min(4, len(splits.test))))
+    bad = batch.pos.clone()
+    b, n = (int(i[0]) for i in batch.mask[:, :, batch.obs_len - 1].nonzero(as_tuple=True))
+    bad[b, n, batch.obs_len - 1, 0] = float("nan")
+    dirty = type(batch)(**{**batch.__dict__, "pos": bad})
+    for call in (lambda: model.predict(dirty), lambda: model.sample(dirty, 2)):
+        with pytest.raises(TrajkitError, match=r"non-finite observed position in the batch \(pos\["):
+            call()
+    plan = batch.robot_pos[:, batch.obs_len :].clone()
+    plan[0, 0, 1] = float("inf")
+    with pytest.raises(TrajkitError, match=r"non-finite planned robot position \(robot_future\[0, 0\]"):
+        model.predict(batch, robot_future=plan)

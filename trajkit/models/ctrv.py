@@ -18,7 +18,7 @@ import torch
 from trajkit.models import registry
 from trajkit.models.base import TrajectoryModel, check_config, read_model_meta, write_model_meta
 from trajkit.models.gaussian import samples
-from trajkit.table.batch import Batch, Prediction
+from trajkit.table.batch import Batch, Prediction, require_finite
 from trajkit.table.schema import GRID_HZ
 
 MIN_SIGMA = 0.01
@@ -133,6 +133,7 @@ class CTRV(TrajectoryModel):
 
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Closed-form CTRV means with fitted sigmas, in metres (CTRV ignores the robot's plan)."""
+        batch = require_finite(batch, robot_future)
         mean, _ = self._mean(batch)
         sig, rho = self._sigmas(batch.pred_len)
         b, n, p = mean.shape[:3]

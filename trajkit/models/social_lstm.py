@@ -31,7 +31,7 @@ from trajkit.models.gaussian import (
 from trajkit.models.kernels import fused
 from trajkit.models.kernels.grouped import inference_cached, with_bias_row
 from trajkit.models.motion import displacement_scale
-from trajkit.table.batch import Batch, Prediction, repeat_batch, slice_batch, window_chunks
+from trajkit.table.batch import Batch, Prediction, repeat_batch, require_finite, slice_batch, window_chunks
 
 MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
@@ -250,6 +250,7 @@ class SocialLSTM(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll out batch.pred_len steps feeding back the predicted means (the robot's plan is not used)."""
+        batch = require_finite(batch, robot_future)
         self.eval_mode()
         batch = batch.to(self.device)
         parts = [self._rollout(slice_batch(batch, sl))[0] for sl in window_chunks(batch, MAX_PAIRS_PER_PASS)]
@@ -259,6 +260,7 @@ class SocialLSTM(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back draws: [k, B, N, P, 2] metres."""
+        batch = require_finite(batch, robot_future)
         self.eval_mode()
         batch = batch.to(self.device)
         g = torch.Generator().manual_seed(seed)

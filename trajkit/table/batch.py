@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from trajkit.core.errors import TrajkitError
 from trajkit.table.schema import AGENT_TYPES
 
 TYPE_INDEX = {name: i for i, name in enumerate(AGENT_TYPES)}
@@ -157,3 +158,40 @@ def repeat_batch(batch: Batch, k: int) -> Batch:
         else:
             kw[name] = v
     return Batch(**kw)
+
+
+def _first_bad(bad: torch.Tensor, values: torch.Tensor, what: str, field: str) -> None:
+    """Raise for the first True of `bad` (the entries of `values` [..., 2] that must be finite and are not)."""
+    if not bool(bad.any()):
+        return
+    idx = [int(i) for i in bad.nonzero()[0]]
+    value = ", ".join(f"{float(v):g}" for v in values[tuple(idx)].reshape(-1))
+    n = int(bad.sum())
+    more = f"; {n - 1} more such entr{'y' if n == 2 else 'ies'}" if n > 1 else ""
+    raise TrajkitError(f"non-finite {what} ({field}[{', '.join(map(str, idx))}] = ({value}){more}): "
+                       "positions must be finite where the agent is present")
+
+
+def require_finite(batch: Batch, robot_future: torch.Tensor | None = None) -> Batch:
+    """The batch a prediction may use, or a TrajkitError naming the field and the entry of a non-finite input: the
+    positions of present agents at observed steps (batch.pos where batch.mask, t < obs_len), the robot's path where
+    it is present (batch.robot_pos where batch.robot_mask; only its observed steps when `robot_future` replaces the
+    plan) and a planned `robot_future` [B, pred_len, 2]. Both the fused kernels and the torch path would otherwise
+    return garbage or NaN.
+
+    Absent steps may hold anything, and so may the batch's future positions (the ground truth, never read by a
+    prediction): non-finite values there are returned as 0 (the Batch's convention for absent steps), since the
+    models' masking multiplies by 0 and NaN * 0 is NaN. A finite batch is returned as it is (two checks)."""
+    if robot_future is not None:
+        _first_bad(~torch.isfinite(robot_future).all(-1), robot_future, "planned robot position", "robot_future")
+    pos_ok = torch.isfinite(batch.pos).all(-1)  # [B, N, T]
+    robot_ok = torch.isfinite(batch.robot_pos).all(-1)  # [B, T]
+    if bool(pos_ok.all()) and bool(robot_ok.all()):
+        return batch
+    obs = batch.obs_len
+    _first_bad(batch.mask[:, :, :obs] & ~pos_ok[:, :, :obs], batch.pos, "observed position in the batch", "pos")
+    robot_read = batch.robot_mask if robot_future is None else batch.robot_mask[:, :obs]
+    _first_bad(robot_read & ~robot_ok[:, : robot_read.shape[1]], batch.robot_pos, "robot position in the batch",
+               "robot_pos")
+    return replace(batch, pos=torch.where(pos_ok[..., None], batch.pos, 0.0),
+                   robot_pos=torch.where(robot_ok[..., None], batch.robot_pos, 0.0))

@@ -5,8 +5,8 @@ Built on first use with torch's C++ extension loader (g++ and ninja; cached unde
 ~/.cache/torch_extensions, rebuilt when the source changes); `make setup` builds them once. The roll-outs serve
 predictions on the CPU in float32 without autograd (`applies`), the cell ResponseRNN's training on the CPU
 (`cell_applies`); other devices, and machines where the build fails, use the torch path, which computes the same
-numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off. `require_finite` refuses non-finite input
-positions before a prediction (both paths).
+numbers (tests/test_fused.py). `TRAJKIT_FUSED=0` turns the kernels off. Non-finite input positions are refused
+before either path runs (`trajkit.table.batch.require_finite`, called by every model's predict and sample).
 """
 
 from __future__ import annotations
@@ -16,16 +16,10 @@ import os
 import platform
 import shutil
 import warnings
-from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
-
-from trajkit.core.errors import TrajkitError
-
-if TYPE_CHECKING:
-    from trajkit.table.batch import Batch
 
 SOURCE = Path(__file__).with_name("fused_rollout.cpp")
 _state: dict[str, Any] = {}
@@ -103,43 +97,6 @@ def applies(x: torch.Tensor) -> bool:
 def build_error() -> str | None:
     """Why the last build attempt failed (the exception, with the compiler's output), or None."""
     return _state.get("error")
-
-
-def _first_bad(bad: torch.Tensor, values: torch.Tensor, what: str, field: str) -> None:
-    """Raise for the first True of `bad` (the entries of `values` [..., 2] that must be finite and are not)."""
-    if not bool(bad.any()):
-        return
-    idx = [int(i) for i in bad.nonzero()[0]]
-    value = ", ".join(f"{float(v):g}" for v in values[tuple(idx)].reshape(-1))
-    n = int(bad.sum())
-    more = f"; {n - 1} more such entr{'y' if n == 2 else 'ies'}" if n > 1 else ""
-    raise TrajkitError(f"non-finite {what} ({field}[{', '.join(map(str, idx))}] = ({value}){more}): "
-                       "positions must be finite where the agent is present")
-
-
-def require_finite(batch: Batch, robot_future: torch.Tensor | None = None) -> Batch:
-    """The batch a prediction may use, or a TrajkitError naming the field and the entry of a non-finite input: the
-    positions of present agents at observed steps (batch.pos where batch.mask, t < obs_len), the robot's path where
-    it is present (batch.robot_pos where batch.robot_mask; only its observed steps when `robot_future` replaces the
-    plan) and a planned `robot_future` [B, pred_len, 2]. Both the fused kernels and the torch path would otherwise
-    return garbage or NaN.
-
-    Absent steps may hold anything, and so may the batch's future positions (the ground truth, never read by a
-    prediction): non-finite values there are returned as 0 (the Batch's convention for absent steps), since the
-    models' masking multiplies by 0 and NaN * 0 is NaN. A finite batch is returned as it is (two checks)."""
-    if robot_future is not None:
-        _first_bad(~torch.isfinite(robot_future).all(-1), robot_future, "planned robot position", "robot_future")
-    pos_ok = torch.isfinite(batch.pos).all(-1)  # [B, N, T]
-    robot_ok = torch.isfinite(batch.robot_pos).all(-1)  # [B, T]
-    if bool(pos_ok.all()) and bool(robot_ok.all()):
-        return batch
-    obs = batch.obs_len
-    _first_bad(batch.mask[:, :, :obs] & ~pos_ok[:, :, :obs], batch.pos, "observed position in the batch", "pos")
-    robot_read = batch.robot_mask if robot_future is None else batch.robot_mask[:, :obs]
-    _first_bad(robot_read & ~robot_ok[:, : robot_read.shape[1]], batch.robot_pos, "robot position in the batch",
-               "robot_pos")
-    return replace(batch, pos=torch.where(pos_ok[..., None], batch.pos, 0.0),
-                   robot_pos=torch.where(robot_ok[..., None], batch.robot_pos, 0.0))
 
 
 if __name__ == "__main__":  # `python -m trajkit.models.kernels.fused`: build now (make setup)

@@ -15,7 +15,15 @@ from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, default_
 from trajkit.models.motion import displacement_scale
 from trajkit.models.response_rnn.graph import GraphInputs, batch_graph, node_index, type_lookup
 from trajkit.models.response_rnn.net import ResponseRNNNet
-from trajkit.table.batch import Batch, Prediction, min_target_steps, repeat_batch, slice_batch, window_chunks
+from trajkit.table.batch import (
+    Batch,
+    Prediction,
+    min_target_steps,
+    repeat_batch,
+    require_finite,
+    slice_batch,
+    window_chunks,
+)
 from trajkit.table.schema import AGENT_TYPES
 
 
@@ -221,6 +229,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
+        batch = require_finite(batch, robot_future)
         self.eval_mode()
         batch = batch.to(self.device).with_robot_future(robot_future)
         parts = [rollout(self.net, slice_batch(batch, sl), **self._args())[0]
@@ -231,6 +240,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back a draw from the predicted Gaussian: [k, B, N, P, 2] metres."""
+        batch = require_finite(batch, robot_future)
         self.eval_mode()
         batch = batch.to(self.device).with_robot_future(robot_future)
         g = torch.Generator().manual_seed(seed)
