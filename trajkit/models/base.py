@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -13,7 +14,7 @@ from trajkit.core.config import check_against_defaults
 from trajkit.core.errors import TrajkitError
 from trajkit.models.gaussian import samples
 from trajkit.models.training import TrainConfig, load_tensors, train_model
-from trajkit.table.batch import Batch, Prediction
+from trajkit.table.batch import Batch, Prediction, require_finite, slice_batch, window_chunks
 
 
 class TrajectoryModel(ABC):
@@ -96,6 +97,16 @@ def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | N
     return check_against_defaults(name, defaults, config, source or f"model {name!r} config", section)
 
 
+def chunked_samples(batch: Batch, k: int, budget: int, roll: Callable[[Batch], torch.Tensor]) -> torch.Tensor:
+    """k sampled roll-outs per window, [k, B, N, P, 2], in passes of windows whose graphs hold at most about
+    `budget / k` edges (bounded memory); `roll(sub)` returns the k roll-outs of the windows `sub` as [k * b, ...]."""
+    parts = []
+    for sl in window_chunks(batch, max(budget // max(k, 1), 1)):
+        sub = slice_batch(batch, sl)
+        parts.append(roll(sub).view(k, sub.size, *batch.pos.shape[1:2], batch.pred_len, 2))
+    return torch.cat(parts, dim=1)
+
+
 class TorchTrajectoryModel(TrajectoryModel):
     """A TrajectoryModel whose parameters live in one torch nn.Module; fit/sample/save/load are generic here.
 
@@ -140,6 +151,13 @@ class TorchTrajectoryModel(TrajectoryModel):
     def std_t(self) -> torch.Tensor:
         """Standardisation std [2] as a float32 tensor on the model's device."""
         return torch.tensor(self.stats["std"], dtype=torch.float32, device=self.device)
+
+    def prepared(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Batch:
+        """The batch a prediction reads: inputs checked finite (`require_finite`), on the model's device, with the
+        planned `robot_future` applied; the network put in evaluation mode."""
+        batch = require_finite(batch, robot_future)
+        self.eval_mode()
+        return batch.to(self.device).with_robot_future(robot_future)
 
     def eval_mode(self) -> None:
         """Put the network in evaluation mode (nothing to do, and no module walk, when it already is)."""

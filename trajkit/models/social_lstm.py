@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.base import TorchTrajectoryModel, chunked_samples
 from trajkit.models.gaussian import (
     bivariate_nll,
     cumulative_gaussian,
@@ -31,7 +31,7 @@ from trajkit.models.gaussian import (
 from trajkit.models.kernels import fused
 from trajkit.models.kernels.grouped import inference_cached, with_bias_row
 from trajkit.models.motion import displacement_scale
-from trajkit.table.batch import Batch, Prediction, repeat_batch, require_finite, slice_batch, window_chunks
+from trajkit.table.batch import Batch, Prediction, repeat_batch, slice_batch, window_chunks
 
 MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
@@ -250,9 +250,7 @@ class SocialLSTM(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll out batch.pred_len steps feeding back the predicted means (the robot's plan is not used)."""
-        batch = require_finite(batch, robot_future)
-        self.eval_mode()
-        batch = batch.to(self.device)
+        batch = self.prepared(batch, robot_future)  # (the plan is applied, and not read)
         parts = [self._rollout(slice_batch(batch, sl))[0] for sl in window_chunks(batch, MAX_PAIRS_PER_PASS)]
         return Prediction(params=torch.cat(parts, dim=0))
 
@@ -260,13 +258,7 @@ class SocialLSTM(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back draws: [k, B, N, P, 2] metres."""
-        batch = require_finite(batch, robot_future)
-        self.eval_mode()
-        batch = batch.to(self.device)
+        batch = self.prepared(batch, robot_future)
         g = torch.Generator().manual_seed(seed)
-        parts = []
-        for sl in window_chunks(batch, max(MAX_PAIRS_PER_PASS // max(k, 1), 1)):
-            sub = slice_batch(batch, sl)
-            _, traj = self._rollout(repeat_batch(sub, k), sample=True, generator=g)
-            parts.append(traj.view(k, sub.size, *traj.shape[1:]))
-        return torch.cat(parts, dim=1)
+        return chunked_samples(batch, k, MAX_PAIRS_PER_PASS,
+                               lambda sub: self._rollout(repeat_batch(sub, k), sample=True, generator=g)[1])

@@ -10,7 +10,7 @@ import torch
 
 from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.base import TorchTrajectoryModel, chunked_samples
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, default_params, draw, params_from_raw
 from trajkit.models.motion import displacement_scale
 from trajkit.models.response_rnn.graph import GraphInputs, batch_graph, node_index, type_lookup
@@ -20,7 +20,6 @@ from trajkit.table.batch import (
     Prediction,
     min_target_steps,
     repeat_batch,
-    require_finite,
     slice_batch,
     window_chunks,
 )
@@ -229,9 +228,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Roll the graph out over batch.pred_len steps, feeding back the predicted means and the robot's plan."""
-        batch = require_finite(batch, robot_future)
-        self.eval_mode()
-        batch = batch.to(self.device).with_robot_future(robot_future)
+        batch = self.prepared(batch, robot_future)
         parts = [rollout(self.net, slice_batch(batch, sl), **self._args())[0]
                  for sl in window_chunks(batch, MAX_EDGES_PER_PASS)]
         return Prediction(params=torch.cat(parts, dim=0))
@@ -240,17 +237,10 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0
                ) -> torch.Tensor:
         """k roll-outs per window, each feeding back a draw from the predicted Gaussian: [k, B, N, P, 2] metres."""
-        batch = require_finite(batch, robot_future)
-        self.eval_mode()
-        batch = batch.to(self.device).with_robot_future(robot_future)
+        batch = self.prepared(batch, robot_future)
         g = torch.Generator().manual_seed(seed)
-        parts = []
-        for sl in window_chunks(batch, max(MAX_EDGES_PER_PASS // max(k, 1), 1)):
-            sub = slice_batch(batch, sl)
-            _, traj = rollout(self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g,
-                              shared=(sub, k))
-            parts.append(traj.view(k, sub.size, *traj.shape[1:]))
-        return torch.cat(parts, dim=1)
+        return chunked_samples(batch, k, MAX_EDGES_PER_PASS, lambda sub: rollout(
+            self.net, repeat_batch(sub, k), **self._args(), sample=True, generator=g, shared=(sub, k))[1])
 
 
 @registry.register("rrnn_vel")
