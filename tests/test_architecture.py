@@ -105,7 +105,8 @@ def test_no_import_cycle():
 
 
 def test_no_module_over_500_lines():
-    long = {str(f.relative_to(ROOT)): n for f in PKG.rglob("*.py") if (n := len(f.read_text().splitlines())) > 500}
+    sources = [f for f in PKG.rglob("*") if f.suffix in (".py", ".cpp", ".h")]
+    long = {str(f.relative_to(ROOT)): n for f in sources if (n := len(f.read_text().splitlines())) > 500}
     assert not long, long
 
 

@@ -5,6 +5,8 @@ and no output."""
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -69,10 +71,18 @@ def test_transform_override_is_checked_with_the_video_named(tmp_path, sdd):
     ('[modle]\nhidden = 32\n', "unknown section(s) ['modle']"),
 ])
 def test_zoo_config_type_errors(tmp_path, text, expect):
-    cfg = tmp_path / "red.toml"
+    _zoo_config_fails(tmp_path, "red", text, expect)
+
+
+def test_empty_list_defaults_are_typed_too(tmp_path):
+    _zoo_config_fails(tmp_path, "rrnn_vel", "[model]\ntypes = [1]\n", "[model] types.0: expected a string, got 1")
+
+
+def _zoo_config_fails(tmp_path, model, text, expect):
+    cfg = tmp_path / f"{model}.toml"
     cfg.write_text(text)
     out = tmp_path / "model"
-    r = _cli("train", "--model", "red", "--data", tmp_path / "nowhere", "--out", out, "--config", cfg)
+    r = _cli("train", "--model", model, "--data", tmp_path / "nowhere", "--out", out, "--config", cfg)
     assert r.exit_code == 2, r.output
     assert f"trajkit: error: {cfg}: {expect}" in r.output
     assert not out.exists()
@@ -107,3 +117,60 @@ def test_corrupt_table_metadata_is_a_clear_error(tmp_path, sdd):
     pq.write_table(t.replace_schema_metadata({b"trajkit": json.dumps([1, 2]).encode()}), path)
     with pytest.raises(TrajkitError, match="not a JSON object"):
         read_table(path)
+
+
+def test_table_name_cannot_leave_the_output_folder(tmp_path, sdd):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SDD_SPEC.replace('name = "sdd"', 'name = "../../x"', 1))
+    r = _cli("run", spec, "--root", sdd, "--out", tmp_path / "out", "--scenes", "hyang_7")
+    assert r.exit_code == 2 and "[pipeline] name: string should match pattern" in r.output, r.output
+    assert not (tmp_path / "out").exists() and not (tmp_path.parent.parent / "x.parquet").exists()
+
+
+def test_a_reader_without_a_reader_table_runs(tmp_path):
+    """The generic pipeline asks nothing SDD-specific of a reader: a toy reader with no tables of its own works."""
+    import numpy as np
+
+    from trajkit.datasets import registry as readers
+
+    @readers.register_reader("toy_for_test")
+    class Toy(readers.DatasetReader):
+        dataset = "toy"
+
+        def scenes(self, root):
+            return ["a"]
+
+        def scene_path(self, root, scene):
+            return root / f"{scene}.txt"
+
+        def read(self, root, scenes, settings, spec_path):
+            n = 300
+            t = np.arange(n) / 15.0
+            return readers.ReadResult(tracks=[{"dataset": ["toy"] * n, "scene": ["a"] * n, "agent_id": np.ones(n, int),
+                                               "agent_type": ["pedestrian"] * n, "controlled": np.zeros(n, bool),
+                                               "t": t, "x": t, "y": 0 * t}])
+
+    (tmp_path / "a.txt").write_text("x")
+    spec = tmp_path / "toy.toml"
+    spec.write_text('[pipeline]\nname = "toy"\nreader = "toy_for_test"\n\n[stages]\nhz = 15.0\n')
+    r = _cli("run", spec, "--root", tmp_path, "--out", tmp_path / "out")
+    assert r.exit_code == 0, r.output
+    assert read_table(tmp_path / "out" / "toy.parquet").meta["dropped"]["missing_scenes"] == []
+    r = _cli("run", spec, "--root", tmp_path, "--out", tmp_path / "o2", "--on-bad-line", "skip")
+    assert r.exit_code == 2 and "reader 'toy_for_test' takes no option(s) ['on_bad_line']" in r.output
+
+
+def test_explicit_trajkit_data_that_does_not_exist_stops_the_run(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    from trajkit.core.settings import data_root
+
+    monkeypatch.setenv("TRAJKIT_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(TrajkitError, match="is not a folder"):
+        data_root()
+    root = Path(__file__).resolve().parents[1]  # a whole pytest session on the repository's tests: it stops at once
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--collect-only",
+                        "tests/test_resampling.py"], capture_output=True, text=True, cwd=root,
+                       env={**os.environ, "TRAJKIT_DATA": str(tmp_path / "nowhere")})
+    assert r.returncode == 4 and "is not a folder" in r.stdout + r.stderr, r.stdout + r.stderr

@@ -152,12 +152,14 @@ def test_default_scenes_are_the_papers_where_present_else_every_video(tmp_path):
     root = write_synthetic_sdd(tmp_path / "sdd", {"hyang_0": 0.035, "quad_0": 0.045}, n_agents=3, n_frames=200)
     r = CliRunner().invoke(main, ["run", "sdd", "--root", str(root), "--out", str(tmp_path / "a")])
     assert r.exit_code == 0, r.output
+    assert "scenes: the spec's list, 1 of 11 present: 1 read (hyang_0)" in r.output
     meta = read_table(tmp_path / "a" / "sdd.parquet").meta
     assert [s["scene"] for s in meta["sources"]] == ["hyang_0"]  # the paper's subset, where present
-    assert "hyang_1" in meta["dropped"]["missing_videos"] and "scenes_chosen" not in meta["pipeline"]
+    assert "hyang_1" in meta["dropped"]["missing_videos"] and len(meta["dropped"]["missing_videos"]) == 10
     (root / "hyang" / "video0" / "annotations.txt").unlink()
     r = CliRunner().invoke(main, ["run", "sdd", "--root", str(root), "--out", str(tmp_path / "b")])
     assert r.exit_code == 0, r.output
-    assert "scenes: all (none of the spec's scenes is under the root): 1 read (quad_0)" in r.output
+    assert "scenes: all (none of the spec's 11 scenes is under the root): 1 read (quad_0)" in r.output
     meta = read_table(tmp_path / "b" / "sdd.parquet").meta
     assert [s["scene"] for s in meta["sources"]] == ["quad_0"] and meta["pipeline"]["scenes_chosen"].startswith("all")
+    assert meta["dropped"]["missing_videos"] == []  # nothing asked for is missing: every video was read

@@ -161,7 +161,8 @@ def test_package_hash_covers_every_source_file(tmp_path):
     copy = tmp_path / "trajkit"
     shutil.copytree(benchmark.PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
     base = benchmark.package_hash(copy)
-    for rel in ("models/kernels/grouped.py", "models/kernels/fused_rollout.cpp", "models/gaussian.py",
+    for rel in ("models/kernels/grouped.py", "models/kernels/fused_rollout.cpp", "models/kernels/fused_math.h",
+                "models/gaussian.py",
                 "table/windows.py", "table/batch.py", "models/training.py"):
         f = copy / rel
         old = f.read_bytes()

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import check_writable, ensure_writable_dir, write_text_atomic
+from trajkit.core.io import check_writable, ensure_writable_dir, write_texts
 from trajkit.eval.evaluation import evaluate_model, markdown_table, summarise
 from trajkit.models import registry
 from trajkit.models.training import train_config_for
@@ -69,11 +69,9 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
     md = (f"{model.display_name} on {split} ({len(chosen)} windows, {hz['obs_len']}+{hz['pred_len']} steps; "
           f"metres, NLL in nats, best of {k})\n\n" + markdown_table(summ) + note)
     if out is not None:
-        d = ensure_writable_dir(out)
-        write_text_atomic(d / "evaluation.md", md)
-        write_text_atomic(d / "evaluation.csv", summ.to_csv(index=False))
         rows = [{k_: (None if isinstance(v, float) and v != v else v) for k_, v in r.items()}
                 for r in summ.to_dict(orient="records")]
-        write_text_atomic(d / "evaluation.json", json.dumps({"model": model.name, "split": split, "rows": rows},
-                                                             indent=2) + "\n")
+        write_texts(out, {"evaluation.md": md, "evaluation.csv": summ.to_csv(index=False),
+                          "evaluation.json": json.dumps({"model": model.name, "split": split, "rows": rows},
+                                                        indent=2) + "\n"})
     return md

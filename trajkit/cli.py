@@ -217,7 +217,8 @@ def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str,
 @click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
 @click.option("--k", type=int, default=20, show_default=True, help="Samples for best-of-k minADE/minFDE.")
 @click.option("--max-windows", type=int, default=None, help="Evaluate at most this many windows (seeded).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the train/val split and samples.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the window subsample (--max-windows) and of the samples.")
 @click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
 def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
                  out: str | None) -> None:

@@ -121,18 +121,21 @@ def _type_of(value: Any) -> Any:
 
 
 @cache
-def _defaults_model(name: str, items: tuple[tuple[str, str], ...]) -> Any:
+def _defaults_model(name: str, items: tuple[tuple[str, str], ...], types: tuple[tuple[str, Any], ...]) -> Any:
     defaults = {k: json.loads(v) for k, v in items}
-    fields = {k: (_type_of(v), v) for k, v in defaults.items()}
+    given = dict(types)
+    fields = {k: (given.get(k, _type_of(v)), v) for k, v in defaults.items()}
     return create_model(f"{name}_config", __config__=STRICT, **fields)
 
 
 def check_against_defaults(name: str, defaults: Mapping[str, Any], config: Mapping[str, Any] | None,
-                           source: str, section: str | None = None) -> dict[str, Any]:
+                           source: str, section: str | None = None,
+                           types: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """`defaults` updated by `config`, each key typed like its default (a model's hyper-parameters: an int default
-    takes ints, a float default numbers, a list default arrays); a problem is a TrajkitError naming `source`."""
+    takes ints, a float default numbers, a list default arrays) or as `types` says where a default cannot (an empty
+    list); a problem is a TrajkitError naming `source`."""
     items = tuple((k, json.dumps(_jsonable(v))) for k, v in defaults.items())
-    model = _defaults_model(name, items)
+    model = _defaults_model(name, items, tuple(sorted((types or {}).items())))
     checked = parse(model, config or {}, source, section)
     given = set(config or {})
     return {k: (getattr(checked, k) if k in given else defaults[k]) for k in defaults}

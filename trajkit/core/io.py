@@ -175,3 +175,14 @@ def publish_files(out_dir: str | os.PathLike, files: list[Path], build: Callable
         _remove_empty(made)
         raise
     return out
+
+
+def write_texts(out_dir: str | os.PathLike, texts: dict[str, str]) -> Path:
+    """Text files `{name: text}` written into `out_dir` as one unit (`publish_files`, moved in the given order):
+    a report's Markdown, CSV and JSON appear together or not at all. Returns `out_dir`."""
+
+    def build(stage: Path) -> None:
+        for name, text in texts.items():
+            (stage / name).write_text(text)
+
+    return publish_files(out_dir, [Path(n) for n in texts], build)

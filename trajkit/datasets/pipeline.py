@@ -30,7 +30,7 @@ class PipelineSection(BaseModel):
 
     model_config = STRICT
 
-    name: str
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")  # the table's file name: no folders
     reader: str
     scenes: list[str] = Field(default=[], validation_alias=AliasChoices("scenes", "videos"))
 
@@ -95,12 +95,14 @@ def select_scenes(spec: PipelineSpec, root: Path, scenes: list[str] | None, skip
             return reader.scenes(root), [], "all"
     missing = [s for s in listed if not reader.scene_path(root, s).is_file()]
     if how == "spec" and len(missing) == len(listed):
-        return reader.scenes(root), missing, "all (none of the spec's scenes is under the root)"
+        return reader.scenes(root), [], f"all (none of the spec's {len(listed)} scenes is under the root)"
     if missing and how == "listed" and not skip_missing:
         paths = "\n  ".join(str(reader.scene_path(root, s)) for s in missing)
         raise TrajkitError(f"{len(missing)} listed scene(s) missing (use --skip-missing to skip them):\n  {paths}")
     present = [s for s in listed if s not in missing]
-    return present, missing, how + (" (those present)" if missing else "")
+    if how == "spec" and missing:
+        how = f"the spec's list, {len(present)} of {len(listed)} present"
+    return present, missing, how
 
 
 def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, scenes: list[str] | None = None,
@@ -118,7 +120,7 @@ def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, 
     if bad:
         raise TrajkitError(f"reader {sp.reader.name!r} takes no option(s) {bad}")
     raw = copy.deepcopy(sp.raw)
-    if given:
+    if given:  # only readers with a [reader] table declare options
         raw.setdefault("reader", {}).update(given)
         sp.settings["reader"] = parse(sp.reader.sections["reader"], raw["reader"], str(sp.path), "reader")
     chosen, missing, how = select_scenes(sp, root, scenes, skip_missing)
@@ -127,17 +129,18 @@ def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, 
                                                                  if missing else ""))
     result = sp.reader.read(root, chosen, sp.settings, sp.path)
     asked = list(scenes) if scenes and scenes != ["all"] else list(sp.pipeline.scenes)
-    recorded = [s for s in asked if s in chosen or s in missing] if how.startswith(("listed", "spec")) else chosen
+    recorded = chosen if how.startswith("all") else [s for s in asked if s in chosen or s in missing]
     raw["pipeline"]["videos" if "videos" in raw["pipeline"] else "scenes"] = recorded
-    raw.setdefault("reader", {}).update({k: v for k, v in sp.settings["reader"].model_dump().items()
-                                          if k in sp.reader.options})
+    if sp.reader.options:  # the options in force, as the table's provenance
+        raw.setdefault("reader", {}).update({k: v for k, v in sp.settings["reader"].model_dump().items()
+                                              if k in sp.reader.options})
     meta: dict[str, Any] = {
         "dataset": sp.reader.dataset,
         "pipeline": {"name": sp.pipeline.name, "spec_file": sp.label, "spec": raw},
         **result.meta,
     }
-    meta.setdefault("dropped", {})["missing_videos"] = missing
-    if how.startswith("all ("):
+    meta.setdefault("dropped", {})[f"missing_{sp.reader.scene_word}"] = missing
+    if how.startswith(("all (", "the spec's")):
         meta["pipeline"]["scenes_chosen"] = how
     table = build_table(concat_tracks(result.tracks), sp.stages, meta)
     return write_table(table, Path(out_dir) / f"{sp.pipeline.name}.parquet"), table

@@ -34,6 +34,9 @@ class DatasetReader(ABC):
     dataset: ClassVar[str]
     """The `dataset` column of the tables it writes."""
     sections: ClassVar[dict[str, type]] = {}
+    scene_word: ClassVar[str] = "scenes"
+    """What the format calls a scene (SDD: "videos"), in its spec's [pipeline] list and the metadata's
+    `dropped.missing_<word>`."""
     options: ClassVar[tuple[str, ...]] = ()
     """Command-line options (`trajkit run --on-bad-line ...`) the reader takes as overrides of its [reader] table."""
 

@@ -285,6 +285,7 @@ class SddReader(DatasetReader):
     pixel boxes -> world metres through the spec's [transform] (measured landmarks by default)."""
 
     dataset = "sdd"
+    scene_word = "videos"
     sections = {"reader": SddReaderSettings, "transform": TransformSpec}
     options = ("on_bad_line",)
 

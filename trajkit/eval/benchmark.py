@@ -20,7 +20,7 @@ import pandas as pd
 
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_text_atomic
+from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_texts
 from trajkit.eval.evaluation import METRICS, evaluate_model, summarise
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
@@ -80,11 +80,12 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 
 @functools.cache
 def package_hash(root: Path = PACKAGE_ROOT) -> str:
-    """SHA-256 of every source file of the package under `root` (Python modules, the C++ kernel), with their paths:
+    """SHA-256 of every source file of the package under `root` (Python modules, the C++ kernel and header), with paths:
     whatever a model's training can reach (cells, kernels, losses, windows, batches) is in the cache key, so a
     cached model trained by other code is never reused."""
     h = hashlib.sha256()
-    for f in sorted(p for p in Path(root).rglob("*") if p.suffix in (".py", ".cpp") and "__pycache__" not in p.parts):
+    sources = (p for p in Path(root).rglob("*") if p.suffix in (".py", ".cpp", ".h") and "__pycache__" not in p.parts)
+    for f in sorted(sources):
         h.update(f.relative_to(root).as_posix().encode() + b"\0")
         h.update(f.read_bytes())
     return h.hexdigest()
@@ -106,7 +107,8 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
                             max_train_windows=cfg.max_train_windows)
     spec = asdict(splits.train.spec)
     cls = registry.get(name)
-    resolved = check_config(name, cls.default_config, sections["model"])  # every default filled in
+    # the config with every default filled in
+    resolved = check_config(name, cls.default_config, sections["model"], types=cls.config_types)
     key = cache_key(name, resolved, tcfg.identity(), spec, splits.train.data_hash, package_hash())
     target = cache / f"{name}-p{spec['pred_len']}-{key}"
     info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "cache_dir": str(target)}
@@ -162,9 +164,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
               "max_train_windows": cfg.max_train_windows, "models": cfg.models,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table)
-    write_text_atomic(out / "table1.md", md)
-    write_text_atomic(out / "table1.csv", table.to_csv(index=False))
-    write_text_atomic(out / "table1.json", json.dumps(_no_nan(report), indent=2) + "\n")
+    write_texts(out, {"table1.md": md, "table1.csv": table.to_csv(index=False),
+                      "table1.json": json.dumps(_no_nan(report), indent=2) + "\n"})
     report["markdown"] = md
     return report
 

@@ -31,6 +31,8 @@ class TrajectoryModel(ABC):
     """Name in tables, e.g. "RED"."""
     default_config: ClassVar[dict[str, Any]] = {}
     """Hyper-parameters and their defaults; a config's keys are typed like these (trajkit.core.config)."""
+    config_types: ClassVar[dict[str, Any]] = {}
+    """Types of config keys whose default cannot show it (an empty list), e.g. {"types": list[str]}."""
     reads_robot_plan: ClassVar[bool] = False
     """Whether predictions depend on the controlled agent's planned future (`robot_future`); tests hold every
     model to its word (ResponseRNN does, the baselines do not)."""
@@ -91,10 +93,11 @@ def read_model_meta(directory: str | Path, expect_name: str | None = None) -> di
 
 
 def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | None,
-                 source: str | None = None, section: str | None = None) -> dict[str, Any]:
+                 source: str | None = None, section: str | None = None,
+                 types: dict[str, Any] | None = None) -> dict[str, Any]:
     """Defaults updated by `config`, each key typed like its default; a problem is an error naming `source`
     (default: the model) and `section`."""
-    return check_against_defaults(name, defaults, config, source or f"model {name!r} config", section)
+    return check_against_defaults(name, defaults, config, source or f"model {name!r} config", section, types)
 
 
 def chunked_samples(batch: Batch, k: int, budget: int, roll: Callable[[Batch], torch.Tensor]) -> torch.Tensor:
@@ -120,7 +123,8 @@ class TorchTrajectoryModel(TrajectoryModel):
     default_config: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, config: dict[str, Any] | None = None):
-        super().__init__(check_config(getattr(self, "name", type(self).__name__), self.default_config, config))
+        super().__init__(check_config(getattr(self, "name", type(self).__name__), self.default_config, config,
+                                      types=self.config_types))
         self.stats: dict[str, list[float]] = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
         self.horizon: dict[str, int] = {}
         self.extra: dict[str, Any] = {}

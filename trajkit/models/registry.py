@@ -54,7 +54,7 @@ def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str
     for s, v in sections.items():
         if not isinstance(v, dict):
             raise TrajkitError(f"{p}: [{s}] must be a table, got {v!r}")
-    check_config(name, cls.default_config, sections["model"], str(p), "model")  # typed like the defaults
+    check_config(name, cls.default_config, sections["model"], str(p), "model", cls.config_types)  # typed
     for s in ("train", "quick"):
         TrainConfig.from_dict(sections[s], str(p), s)
     return {s: dict(v) for s, v in sections.items()}

@@ -31,7 +31,7 @@ from trajkit.models.gaussian import (
 from trajkit.models.kernels import fused
 from trajkit.models.kernels.grouped import inference_cached, with_bias_row
 from trajkit.models.motion import displacement_scale
-from trajkit.table.batch import Batch, Prediction, repeat_batch, slice_batch, window_chunks
+from trajkit.table.batch import Batch, Prediction, min_target_steps, repeat_batch, slice_batch, window_chunks
 
 MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
@@ -220,7 +220,7 @@ class SocialLSTM(TorchTrajectoryModel):
         raw, _ = self.net.run(pos_std[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
                               float(self.config["neighbourhood"]))
         p = params_from_raw(raw)
-        counted = batch.mask[:, :, : batch.obs_len].float().mean(dim=-1) >= 0.5
+        counted = batch.mask[:, :, : batch.obs_len].sum(dim=-1) >= min_target_steps(batch.obs_len)
         valid = batch.mask[:, :, :-1] & batch.mask[:, :, 1:] & counted[..., None]
         nll = bivariate_nll(p, (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit())
         return (nll * valid).sum() / valid.sum().clamp(min=1)

@@ -92,8 +92,11 @@ def load_tensors(path: str | Path) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise TrajkitError(f"{path}: not a trajkit checkpoint of tensors and plain data ({first})") from None
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        why = next((ln for ln in lines if "Unsupported global" in ln or "GLOBAL" in ln), None)  # not torch's advice
+        why = (why or (lines[0] if lines and "weights_only" not in lines[0] else type(e).__name__)).split(". Please")[0]
+        raise TrajkitError(f"{path}: not a trajkit checkpoint of tensors and plain data ({why}); "
+                           "it was refused without running any of it") from None
 
 
 def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: int,

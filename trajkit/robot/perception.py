@@ -12,7 +12,7 @@ connected components of the obstacle cells (cv2), which for ~0.2 m cells is Eucl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -58,7 +58,6 @@ class PerceptionSettings:
     no_detection_vote_weight: float = 0.5
     assoc_min_score: float = 0.3
     detection_tolerance_s: float = 0.06
-    extra: dict = field(default_factory=dict)
 
     def check(self) -> None:
         """Refuse unknown methods or impossible values."""

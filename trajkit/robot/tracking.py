@@ -36,7 +36,6 @@ class TrackerSettings:
     max_gate_m: float = 2.5
     view_radius_m: float = 19.0
     max_unseen_s: float = 120.0
-    extra: dict = field(default_factory=dict)
 
     def check(self) -> None:
         """Refuse impossible settings."""

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -62,7 +61,6 @@ class HerdConfig:
     detection_confusion: float = 0.08
     odom_noise_m: float = 0.02
     odom_noise_rad: float = 0.004
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
         """Refuse settings the simulator cannot honour."""

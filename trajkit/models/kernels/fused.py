@@ -22,6 +22,8 @@ from typing import Any
 import torch
 
 SOURCE = Path(__file__).with_name("fused_rollout.cpp")
+HEADERS = (Path(__file__).with_name("fused_math.h"),)
+"""Headers the source includes: part of the build's identity."""
 _state: dict[str, Any] = {}
 
 
@@ -52,6 +54,8 @@ def _name() -> str:
     except OSError:
         cpu = platform.processor()
     key = hashlib.sha1(SOURCE.read_bytes())
+    for h in HEADERS:
+        key.update(h.read_bytes())
     key.update("\0".join([cpu, *FLAGS]).encode())
     return "trajkit_fused_" + key.hexdigest()[:8]
 

@@ -156,6 +156,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
     """ResponseRNN as a zoo model; subclasses fix the output variant (positions or velocities)."""
 
     velocity: ClassVar[bool] = False
+    config_types: ClassVar[dict[str, Any]] = {"types": list[str]}
     reads_robot_plan = True  # the robot's next planned position is a node input (the paper's idea)
     default_config: ClassVar[dict[str, Any]] = {
         "embed": 64,  # ReLU embeddings of edge inputs and node inputs
