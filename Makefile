@@ -54,6 +54,17 @@ arath-parquet: setup
 	$(BIN)/trajkit fuse-lidar --bag $(ARATH_BAG) --out $(OUT)/arath
 	$(BIN)/trajkit eval-tracks --bag $(ARATH_BAG) --tracks $(OUT)/arath --report $(OUT)/arath/eval.md
 
+# --- vehicle-crowd data (DUT, CITR): the vehicle is the controlled agent ---
+.PHONY: dut-parquet citr-parquet
+DUT_ROOT ?= $(if $(TRAJKIT_DATA),$(TRAJKIT_DATA)/dut,)
+CITR_ROOT ?= $(if $(TRAJKIT_DATA),$(TRAJKIT_DATA)/citr,)
+dut-parquet: setup
+	@test -n "$(DUT_ROOT)" || { echo "set DUT_ROOT=/path/to/dut (the folder holding trajectories_filtered/)"; exit 2; }
+	$(BIN)/trajkit run dut --root $(DUT_ROOT) --out $(OUT)/dut
+citr-parquet: setup
+	@test -n "$(CITR_ROOT)" || { echo "set CITR_ROOT=/path/to/citr (the folder holding trajectories_filtered/)"; exit 2; }
+	$(BIN)/trajkit run citr --root $(CITR_ROOT) --out $(OUT)/citr
+
 # --- model zoo ---
 .PHONY: bench-zoo
 bench-zoo: setup

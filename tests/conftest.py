@@ -28,6 +28,28 @@ def shared_data() -> Path:
     return root
 
 
+def _part(shared_data: Path, name: str, marker: str) -> Path:
+    """The shared folder of one dataset (holding `marker`); skips when absent, fails when TRAJKIT_DATA was set."""
+    p = shared_data / name
+    if not (p / marker).exists():
+        if os.environ.get("TRAJKIT_DATA"):  # asked for explicitly: a missing part is a failure, not a skip
+            pytest.fail(f"TRAJKIT_DATA={os.environ['TRAJKIT_DATA']} has no {name} data ({name}/{marker})")
+        pytest.skip(f"no {name} data at {p}")
+    return p
+
+
+@pytest.fixture(scope="session")
+def dut_root(shared_data: Path) -> Path:
+    """The shared DUT folder."""
+    return _part(shared_data, "dut", "trajectories_filtered")
+
+
+@pytest.fixture(scope="session")
+def citr_root(shared_data: Path) -> Path:
+    """The shared CITR folder."""
+    return _part(shared_data, "citr", "trajectories_filtered")
+
+
 @pytest.fixture(scope="session")
 def sdd_root(shared_data: Path) -> Path:
     """The shared SDD folder (holding H_SDD.txt); skips when absent."""

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 from trajkit.core.registry import Registry
 
-_NOT_READERS = {"registry", "pipeline", "geometry", "samples"}
+_NOT_READERS = {"registry", "pipeline", "geometry", "samples", "vci"}
 """Modules of trajkit.datasets that hold no reader (skipped by the discovery import)."""
 
 
