@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +23,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from trajkit.core.errors import BadLineError, TrajkitError
+from trajkit.core.progress import progress
 from trajkit.table.schema import AGENT_TYPES
 
 VEHICLE_ID_OFFSET = 1_000_000
@@ -64,15 +67,16 @@ def _bad_line(path: Path, text: str, header: list[str]) -> BadLineError:
     return BadLineError(str(path), None, "not a readable VCI trajectory CSV")
 
 
-def read_file(path: Path, root: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """One VCI CSV: rows (id, frame, x, y) sorted by (id, frame), and its provenance (path, sha256, bytes). Errors
-    name the file and line: a missing needed column, a malformed or non-numeric line, a duplicate (id, frame)."""
+def read_file(path: Path, root: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """One VCI CSV: columns id, frame, x, y as arrays sorted by (id, frame), and its provenance (path, sha256,
+    bytes). Errors name the file and line: a missing needed column, a malformed or non-numeric line, a duplicate
+    (id, frame). Clean files take one typed pyarrow parse; only a refused file is scanned line by line."""
     try:
         raw = path.read_bytes()
     except OSError as e:
         raise TrajkitError(f"{path}: cannot read ({e.strerror or e})") from None
-    text = raw.decode("utf-8", errors="replace")
-    first = text.split("\n", 1)[0].strip()
+    end = raw.find(b"\n")
+    first = raw[: end if end >= 0 else len(raw)].decode("utf-8", errors="replace").strip()
     if not first:
         raise TrajkitError(f"{path}: empty file (a header line id,frame,label,x_est,y_est,... is expected)")
     header = [h.strip() for h in first.split(",")]
@@ -80,24 +84,33 @@ def read_file(path: Path, root: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     if missing:
         raise BadLineError(str(path), 1, f"header lacks column(s) {missing} (has {header})")
     types = {"id": pa.int64(), "frame": pa.int64(), "x_est": pa.float64(), "y_est": pa.float64()}
+
+    def bad() -> BadLineError:
+        return _bad_line(path, raw.decode("utf-8", errors="replace"), header)
+
     try:
         t = pacsv.read_csv(io.BytesIO(raw), convert_options=pacsv.ConvertOptions(
             column_types=types, include_columns=list(NEEDED), strings_can_be_null=False))
     except pa.ArrowInvalid:
-        raise _bad_line(path, text, header) from None
-    df = pd.DataFrame({c: t.column(c).to_numpy() for c in NEEDED})
-    if df[list(NEEDED)].isna().any().any() or not np.isfinite(df[["x_est", "y_est"]].to_numpy()).all():
-        raise _bad_line(path, text, header)
-    line = np.arange(2, len(df) + 2)
-    order = np.lexsort((df["frame"].to_numpy(), df["id"].to_numpy()))
-    df, line = df.iloc[order].reset_index(drop=True), line[order]
-    dup = (df["id"].diff() == 0) & (df["frame"].diff() == 0)
-    if dup.any():
-        i = int(np.flatnonzero(dup.to_numpy())[0])
-        raise BadLineError(str(path), int(line[i]), f"duplicate row for id {df['id'][i]} frame {df['frame'][i]} "
+        raise bad() from None
+    if any(t.column(c).null_count for c in NEEDED):
+        raise bad()
+    ids, frame = t.column("id").to_numpy(), t.column("frame").to_numpy()
+    x, y = t.column("x_est").to_numpy(), t.column("y_est").to_numpy()
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise bad()
+    line = np.arange(2, len(ids) + 2)
+    if not ((ids[1:] > ids[:-1]) | ((ids[1:] == ids[:-1]) & (frame[1:] >= frame[:-1]))).all():
+        order = np.lexsort((frame, ids))
+        ids, frame, x, y, line = ids[order], frame[order], x[order], y[order], line[order]
+    dup = np.flatnonzero((ids[1:] == ids[:-1]) & (frame[1:] == frame[:-1]))
+    if len(dup):
+        i = int(dup[0]) + 1
+        raise BadLineError(str(path), int(line[i]), f"duplicate row for id {ids[i]} frame {frame[i]} "
                                                     f"(first at line {line[i - 1]})")
     rel = str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
-    return df, {"path": rel, "sha256": hashlib.sha256(raw).hexdigest(), "bytes": len(raw), "rows": len(df)}
+    src = {"path": rel, "sha256": hashlib.sha256(raw).hexdigest(), "bytes": len(raw), "rows": len(ids)}
+    return {"id": ids, "frame": frame, "x": x, "y": y}, src
 
 
 def clip_files(folder: Path, clip: str) -> dict[str, Path]:
@@ -117,13 +130,12 @@ def read_clip(files: dict[str, Path], root: Path) -> Clip:
         raise TrajkitError(f"no pedestrian file for this clip (expected {'/'.join(map(str, files.values()))})")
     parts, sources, counts = [], [], {}
     for kind, path in files.items():
-        df, src = read_file(path, root)
-        ids = df["id"].to_numpy() + (VEHICLE_ID_OFFSET if kind == "veh" else 0)
-        parts.append((ids, df["frame"].to_numpy(), df["x_est"].to_numpy(), df["y_est"].to_numpy(),
-                      np.full(len(df), kind == "veh")))
+        a, src = read_file(path, root)
+        ids = a["id"] + (VEHICLE_ID_OFFSET if kind == "veh" else 0)
+        parts.append((ids, a["frame"], a["x"], a["y"], np.full(len(ids), kind == "veh")))
         sources.append(src)
-        counts[f"{KINDS[kind]}_rows"] = len(df)
-        counts[f"{KINDS[kind]}s"] = int(df["id"].nunique())
+        counts[f"{KINDS[kind]}_rows"] = len(ids)
+        counts[f"{KINDS[kind]}s"] = len(np.unique(a["id"]))
     cat = [np.concatenate(c) for c in zip(*parts, strict=True)]
     return Clip(agent_id=cat[0].astype(np.int64), frame=cat[1].astype(np.int64), x=cat[2], y=cat[3],
                 vehicle=cat[4].astype(bool), sources=sources, counts=counts)
@@ -149,14 +161,19 @@ def world_tracks(clip: Clip, dataset: str, scene: str, fps: float) -> dict[str, 
 def read_clips(dataset: str, root: Path, scenes: list[str], folder_of: Callable[[str], Path], fps: float
                ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Tracks and metadata of several clips (`folder_of(scene)` gives the folder of a clip's files)."""
-    tracks, sources, counts = [], [], {}
-    for scene in scenes:
+    def one(scene: str) -> Clip:
         try:
-            clip = read_clip(clip_files(folder_of(scene), scene), root)
+            return read_clip(clip_files(folder_of(scene), scene), root)
         except BadLineError:
             raise  # already names the file and line
         except TrajkitError as e:
             raise TrajkitError(f"{dataset} clip {scene}: {e}") from None
+
+    # Parse clips on all cores (pyarrow and hashlib release the GIL); results come back in scene order.
+    with ThreadPoolExecutor(max_workers=min(len(scenes), os.cpu_count() or 1) or 1) as pool:
+        clips = list(progress(pool.map(one, scenes), desc=f"{dataset} clips", total=len(scenes)))
+    tracks, sources, counts = [], [], {}
+    for scene, clip in zip(scenes, clips, strict=True):
         tracks.append(world_tracks(clip, dataset, scene, fps))
         sources += [{"scene": scene, **s} for s in clip.sources]
         for k, v in clip.counts.items():
