@@ -58,7 +58,8 @@ def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bo
     """Run a dataset pipeline SPEC, a packaged name (sdd) or a spec file, and write one canonical Parquet table."""
     import time
 
-    from trajkit.datasets.pipeline import load_spec, run_pipeline_table
+    from trajkit.datasets.pipeline import run_pipeline_table
+    from trajkit.datasets.registry import get_reader
 
     t0 = time.perf_counter()
     path, table = run_pipeline_table(spec, root, out, scenes=_csv_list(scenes), skip_missing=skip_missing,
@@ -71,7 +72,7 @@ def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bo
     if "scenes_chosen" in m["pipeline"]:
         read = [src["scene"] for src in m.get("sources", [])]
         click.echo(f"scenes: {m['pipeline']['scenes_chosen']}: {len(read)} read ({', '.join(read)})")
-    for line in load_spec(spec).reader.summary(m):
+    for line in get_reader(m["pipeline"]["spec"]["pipeline"]["reader"]).summary(m):  # the spec is read once
         click.echo(line)
 
 

@@ -40,7 +40,6 @@ _MESSAGES = {
     "missing_argument": "missing required key",
     "extra_forbidden": "unknown key",
     "unexpected_keyword_argument": "unknown key",
-    "literal_error": "not one of the allowed values",
     "too_short": "too few values",
     "too_long": "too many values",
 }
@@ -66,9 +65,7 @@ def describe(e: ValidationError, known: list[str] | None = None) -> str:
     first = errs[0]
     loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
     kind = first["type"]
-    what = _MESSAGES.get(kind, first["msg"][:1].lower() + first["msg"][1:])
-    if kind == "literal_error":
-        what = first["msg"][:1].lower() + first["msg"][1:]
+    what = _MESSAGES.get(kind, first["msg"][:1].lower() + first["msg"][1:])  # else pydantic's own words
     if kind == "value_error":  # a validator's own message
         msg = first["msg"].removeprefix("Value error, ")
         text = f"{loc}: {msg}" if first["loc"] else msg

@@ -10,7 +10,6 @@ from typing import Any
 
 from trajkit.core.errors import TrajkitError
 from trajkit.datasets import vci
-from trajkit.datasets.dut import VciReaderSettings
 from trajkit.datasets.registry import DatasetReader, ReadResult, register_reader
 
 
@@ -19,7 +18,7 @@ class CitrReader(DatasetReader):
     """CITR clips from the scenario folders under `<root>/trajectories_filtered/`."""
 
     dataset = "citr"
-    sections = {"reader": VciReaderSettings}
+    sections = {"reader": vci.VciReaderSettings}
 
     def _folders(self, root: Path) -> dict[str, Path]:
         """Clip name -> its scenario folder."""

@@ -8,19 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, Field
-
-from trajkit.core.config import STRICT
 from trajkit.datasets import vci
 from trajkit.datasets.registry import DatasetReader, ReadResult, register_reader
-
-
-class VciReaderSettings(BaseModel):
-    """The [reader] table of a DUT or CITR spec."""
-
-    model_config = STRICT
-
-    source_fps: float = Field(gt=0)
 
 
 @register_reader("dut")
@@ -28,7 +17,7 @@ class DutReader(DatasetReader):
     """DUT clips from `<root>/trajectories_filtered/`."""
 
     dataset = "dut"
-    sections = {"reader": VciReaderSettings}
+    sections = {"reader": vci.VciReaderSettings}
 
     def scenes(self, root: Path) -> list[str]:
         return vci.clips_in(Path(root) / "trajectories_filtered")

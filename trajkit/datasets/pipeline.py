@@ -56,8 +56,9 @@ def resolve_spec(spec: str | Path) -> tuple[Path, str]:
     return resources.packaged("pipelines", s), f"pipelines/{s}.toml"
 
 
-def load_spec(spec: str | Path) -> PipelineSpec:
-    """Read and check a pipeline spec; a problem is one error naming the file, the table and the key."""
+def load_spec(spec: str | Path, reader_options: dict[str, Any] | None = None) -> PipelineSpec:
+    """Read and check a pipeline spec; `reader_options` (None values ignored) override keys of its [reader] table,
+    for the readers that declare them. A problem is one error naming the file, the table and the key."""
     path, label = resolve_spec(spec)
     raw = read_toml(path, "pipeline spec")
     if "pipeline" not in raw or not isinstance(raw["pipeline"], dict) or "reader" not in raw["pipeline"]:
@@ -70,6 +71,12 @@ def load_spec(spec: str | Path) -> PipelineSpec:
     if unknown:
         raise TrajkitError(f"{path}: unknown table(s) {unknown} for reader {pipeline.reader!r}; "
                            f"known: {', '.join(sorted(known))}")
+    given = {k: v for k, v in (reader_options or {}).items() if v is not None}
+    bad = sorted(set(given) - set(reader.options))
+    if bad:
+        raise TrajkitError(f"reader {reader.name!r} takes no option(s) {bad}")
+    if given:  # only readers with a [reader] table declare options
+        raw.setdefault("reader", {}).update(given)
     stages = parse(StageSettings, raw.get("stages"), str(path), "stages")
     try:
         stages.check()
@@ -80,29 +87,38 @@ def load_spec(spec: str | Path) -> PipelineSpec:
                         raw=raw)
 
 
-def select_scenes(spec: PipelineSpec, root: Path, scenes: list[str] | None, skip_missing: bool
-                  ) -> tuple[list[str], list[str], str]:
-    """(scenes to read, listed scenes that are missing, how they were chosen). An explicit list is strict unless
-    `skip_missing`; the spec's own list falls back to every scene under the root when none of it is present."""
+@dataclass
+class SceneChoice:
+    """Which scenes a run reads, which listed ones are missing, what the table records as asked for, and (when the
+    choice is not what was listed) a line saying how it was made."""
+
+    read: list[str]
+    missing: list[str]
+    recorded: list[str]
+    said: str | None = None
+
+
+def select_scenes(spec: PipelineSpec, root: Path, scenes: list[str] | None, skip_missing: bool) -> SceneChoice:
+    """An explicit list is strict unless `skip_missing`; `all` is every scene under the root; the spec's own list
+    is read where present, and falls back to every scene under the root when none of it is."""
     reader = spec.reader
-    if scenes == ["all"]:
-        return reader.scenes(root), [], "all"
-    if scenes:
-        listed, how = list(scenes), "listed"
-    else:
-        listed, how = list(spec.pipeline.scenes), "spec"
-        if not listed:
-            return reader.scenes(root), [], "all"
+    listed = list(scenes) if scenes and scenes != ["all"] else list(spec.pipeline.scenes)
+    if scenes == ["all"] or not listed:
+        every = reader.scenes(root)
+        return SceneChoice(read=every, missing=[], recorded=every)
     missing = [s for s in listed if not reader.scene_path(root, s).is_file()]
-    if how == "spec" and len(missing) == len(listed):
-        return reader.scenes(root), [], f"all (none of the spec's {len(listed)} scenes is under the root)"
-    if missing and how == "listed" and not skip_missing:
-        paths = "\n  ".join(str(reader.scene_path(root, s)) for s in missing)
-        raise TrajkitError(f"{len(missing)} listed scene(s) missing (use --skip-missing to skip them):\n  {paths}")
     present = [s for s in listed if s not in missing]
-    if how == "spec" and missing:
-        how = f"the spec's list, {len(present)} of {len(listed)} present"
-    return present, missing, how
+    if scenes:  # given on the command line
+        if missing and not skip_missing:
+            paths = "\n  ".join(str(reader.scene_path(root, s)) for s in missing)
+            raise TrajkitError(f"{len(missing)} listed scene(s) missing (use --skip-missing to skip them):\n  {paths}")
+        return SceneChoice(read=present, missing=missing, recorded=listed)
+    if not present:
+        every = reader.scenes(root)
+        return SceneChoice(read=every, missing=[], recorded=every,
+                           said=f"all (none of the spec's {len(listed)} scenes is under the root)")
+    said = f"the spec's list, {len(present)} of {len(listed)} present" if missing else None
+    return SceneChoice(read=present, missing=missing, recorded=listed, said=said)
 
 
 def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, scenes: list[str] | None = None,
@@ -110,27 +126,18 @@ def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, 
     """Run a pipeline on the raw data under `root`; write `<out_dir>/<name>.parquet` atomically (no output, not
     even an empty folder, on failure) and return its path and the table. `options` override the reader's
     [reader] table (e.g. on_bad_line="skip"); None values are ignored."""
-    sp = load_spec(spec)
+    sp = load_spec(spec, options)
     root = Path(root)
     if not root.is_dir():
         raise TrajkitError(f"dataset root {root} is not a folder")
     check_writable(out_dir)
-    given = {k: v for k, v in options.items() if v is not None}
-    bad = sorted(set(given) - set(sp.reader.options))
-    if bad:
-        raise TrajkitError(f"reader {sp.reader.name!r} takes no option(s) {bad}")
-    raw = copy.deepcopy(sp.raw)
-    if given:  # only readers with a [reader] table declare options
-        raw.setdefault("reader", {}).update(given)
-        sp.settings["reader"] = parse(sp.reader.sections["reader"], raw["reader"], str(sp.path), "reader")
-    chosen, missing, how = select_scenes(sp, root, scenes, skip_missing)
-    if not chosen:
+    choice = select_scenes(sp, root, scenes, skip_missing)
+    if not choice.read:
         raise TrajkitError(f"no scenes to read under {root}" + (" (none of the listed ones is present)"
-                                                                 if missing else ""))
-    result = sp.reader.read(root, chosen, sp.settings, sp.path)
-    asked = list(scenes) if scenes and scenes != ["all"] else list(sp.pipeline.scenes)
-    recorded = chosen if how.startswith("all") else [s for s in asked if s in chosen or s in missing]
-    raw["pipeline"]["videos" if "videos" in raw["pipeline"] else "scenes"] = recorded
+                                                                 if choice.missing else ""))
+    result = sp.reader.read(root, choice.read, sp.settings, sp.path)
+    raw = copy.deepcopy(sp.raw)
+    raw["pipeline"]["videos" if "videos" in raw["pipeline"] else "scenes"] = choice.recorded
     if sp.reader.options:  # the options in force, as the table's provenance
         raw.setdefault("reader", {}).update({k: v for k, v in sp.settings["reader"].model_dump().items()
                                               if k in sp.reader.options})
@@ -139,9 +146,9 @@ def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, 
         "pipeline": {"name": sp.pipeline.name, "spec_file": sp.label, "spec": raw},
         **result.meta,
     }
-    meta.setdefault("dropped", {})[f"missing_{sp.reader.scene_word}"] = missing
-    if how.startswith(("all (", "the spec's")):
-        meta["pipeline"]["scenes_chosen"] = how
+    meta.setdefault("dropped", {})[f"missing_{sp.reader.scene_word}"] = choice.missing
+    if choice.said:
+        meta["pipeline"]["scenes_chosen"] = choice.said
     table = build_table(concat_tracks(result.tracks), sp.stages, meta)
     return write_table(table, Path(out_dir) / f"{sp.pipeline.name}.parquet"), table
 

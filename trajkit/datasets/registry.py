@@ -4,6 +4,7 @@ pipelines/; every module of this package is imported on first look-up, so nothin
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import pkgutil
 from abc import ABC, abstractmethod
@@ -11,10 +12,37 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
+from trajkit.core.errors import TrajkitError
 from trajkit.core.registry import Registry
 
-_NOT_READERS = {"registry", "pipeline", "geometry", "samples", "vci"}
-"""Modules of trajkit.datasets that hold no reader (skipped by the discovery import)."""
+
+def read_bytes(path: Path) -> bytes:
+    """A raw input file's bytes; a missing or unreadable one is an error naming it."""
+    if not path.is_file():
+        raise TrajkitError(f"{path}: no such file")
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise TrajkitError(f"{path}: cannot read ({e.strerror or e})") from None
+
+
+@dataclass
+class SourceFile:
+    """Provenance of one raw input file: path (relative to the dataset root), size and sha256."""
+
+    path: str
+    sha256: str
+    bytes: int
+
+    @classmethod
+    def of(cls, path: Path, raw: bytes, root: Path | None, sha256: str | None = None) -> SourceFile:
+        """The record of `path` (whose bytes are `raw`) under `root`; `sha256` when already computed."""
+        rel = str(path.relative_to(root)) if root is not None and path.is_relative_to(root) else str(path)
+        return cls(path=rel, sha256=sha256 or hashlib.sha256(raw).hexdigest(), bytes=len(raw))
+
+    def record(self) -> dict[str, Any]:
+        """JSON-able record for the table metadata."""
+        return {"path": self.path, "sha256": self.sha256, "bytes": self.bytes}
 
 
 @dataclass
@@ -59,9 +87,10 @@ class DatasetReader(ABC):
 
 
 def _reader_modules() -> list[str]:
-    """Every module of this package that may hold a reader (each registers itself on import)."""
+    """Every module of this package: those that hold a reader register it on import (the others register nothing,
+    so a helper module needs no listing anywhere)."""
     pkg = importlib.import_module("trajkit.datasets")
-    return [f"trajkit.datasets.{i.name}" for i in pkgutil.iter_modules(pkg.__path__) if i.name not in _NOT_READERS]
+    return [f"trajkit.datasets.{i.name}" for i in pkgutil.iter_modules(pkg.__path__)]
 
 
 _READERS: Registry[type[DatasetReader]] = Registry("reader", _reader_modules)

@@ -27,7 +27,7 @@ from trajkit.core.config import STRICT
 from trajkit.core.errors import BadLineError, TrajkitError
 from trajkit.core.progress import progress
 from trajkit.datasets.geometry import PixelToWorld, TransformResolver, TransformSpec
-from trajkit.datasets.registry import DatasetReader, ReadResult, register_reader
+from trajkit.datasets.registry import DatasetReader, ReadResult, SourceFile, read_bytes, register_reader
 from trajkit.table.schema import AGENT_TYPES
 
 OnBadLine = Literal["error", "skip"]
@@ -49,19 +49,6 @@ _TYPE_CODE = {lb: AGENT_TYPES.index(t) for lb, t in SDD_LABELS.items()}
 
 
 @dataclass
-class SourceFile:
-    """Provenance of one raw input file: path (relative to the dataset root), size and sha256."""
-
-    path: str
-    sha256: str
-    bytes: int
-
-    def record(self) -> dict[str, Any]:
-        """JSON-able record for the table metadata."""
-        return {"path": self.path, "sha256": self.sha256, "bytes": self.bytes}
-
-
-@dataclass
 class SddAnnotations:
     """Parsed SDD boxes of one video, lost rows dropped: source frame, track, label and box-centre pixels."""
 
@@ -76,15 +63,6 @@ class SddAnnotations:
 
     def __len__(self) -> int:
         return len(self.frame)
-
-
-def _read_bytes(path: Path) -> bytes:
-    if not path.is_file():
-        raise TrajkitError(f"{path}: no such file")
-    try:
-        return path.read_bytes()
-    except OSError as e:
-        raise TrajkitError(f"{path}: cannot read ({e.strerror or e})") from None
 
 
 def _fast_parse(raw: bytes) -> pa.Table | None:
@@ -168,13 +146,12 @@ def read_sdd_annotations(
     the first). Frames out of order are sorted and counted: no data is lost.
     """
     path = Path(path)
-    raw = _read_bytes(path)
-    rel = str(path.relative_to(root)) if root is not None and path.is_relative_to(root) else str(path)
+    raw = read_bytes(path)
     # Hash in a second thread while pyarrow parses (both release the GIL).
     with ThreadPoolExecutor(max_workers=1) as pool:
         digest = pool.submit(lambda: hashlib.sha256(raw).hexdigest())
         table = _fast_parse(raw) if raw else None
-        source = SourceFile(path=rel, sha256=digest.result(), bytes=len(raw))
+        source = SourceFile.of(path, raw, root, sha256=digest.result())
     if (table is None or table.num_rows == 0) and not raw.strip():
         raise TrajkitError(f"{path}: empty annotations file")
     bad_lines: dict[str, int] = {}

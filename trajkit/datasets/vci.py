@@ -8,7 +8,6 @@ pedestrian's id. The dataset readers (trajkit.datasets.dut, .citr) say where the
 
 from __future__ import annotations
 
-import hashlib
 import io
 import os
 from collections.abc import Callable
@@ -21,10 +20,22 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.csv as pacsv
+from pydantic import BaseModel, Field
 
+from trajkit.core.config import STRICT
 from trajkit.core.errors import BadLineError, TrajkitError
 from trajkit.core.progress import progress
+from trajkit.datasets.registry import SourceFile, read_bytes
 from trajkit.table.schema import AGENT_TYPES
+
+
+class VciReaderSettings(BaseModel):
+    """The [reader] table of a DUT or CITR spec."""
+
+    model_config = STRICT
+
+    source_fps: float = Field(gt=0)
+
 
 VEHICLE_ID_OFFSET = 1_000_000
 """Added to a vehicle's id in its clip: pedestrians and vehicles are numbered independently in the source."""
@@ -71,10 +82,7 @@ def read_file(path: Path, root: Path) -> tuple[dict[str, np.ndarray], dict[str, 
     """One VCI CSV: columns id, frame, x, y as arrays sorted by (id, frame), and its provenance (path, sha256,
     bytes). Errors name the file and line: a missing needed column, a malformed or non-numeric line, a duplicate
     (id, frame). Clean files take one typed pyarrow parse; only a refused file is scanned line by line."""
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise TrajkitError(f"{path}: cannot read ({e.strerror or e})") from None
+    raw = read_bytes(path)
     end = raw.find(b"\n")
     first = raw[: end if end >= 0 else len(raw)].decode("utf-8", errors="replace").strip()
     if not first:
@@ -108,8 +116,7 @@ def read_file(path: Path, root: Path) -> tuple[dict[str, np.ndarray], dict[str, 
         i = int(dup[0]) + 1
         raise BadLineError(str(path), int(line[i]), f"duplicate row for id {ids[i]} frame {frame[i]} "
                                                     f"(first at line {line[i - 1]})")
-    rel = str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
-    src = {"path": rel, "sha256": hashlib.sha256(raw).hexdigest(), "bytes": len(raw), "rows": len(ids)}
+    src = {**SourceFile.of(path, raw, root).record(), "rows": len(ids)}
     return {"id": ids, "frame": frame, "x": x, "y": y}, src
 
 

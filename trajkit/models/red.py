@@ -19,7 +19,7 @@ from trajkit.models import registry
 from trajkit.models.base import TorchTrajectoryModel
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, params_from_raw, samples
 from trajkit.models.motion import displacement_scale, fill_observed
-from trajkit.table.batch import Batch, Prediction, require_finite
+from trajkit.table.batch import Batch, Prediction
 
 
 class _FixedHorizon(nn.Module):
@@ -146,9 +146,7 @@ class RED(TorchTrajectoryModel):
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
         """Gaussians in metres for every agent present in an observed step (RED ignores the robot's plan)."""
-        batch = require_finite(batch, robot_future)
-        if self.net.training:
-            self.net.eval()
+        batch = self.prepared(batch, robot_future)
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
         scale = self._scale()
@@ -166,9 +164,7 @@ class RED(TorchTrajectoryModel):
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
         """k trajectories [k, B, N, P, 2]: a draw from each step's displacement Gaussian, summed along the path."""
-        batch = require_finite(batch, robot_future)
-        if self.net.training:
-            self.net.eval()
+        batch = self.prepared(batch, robot_future)
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
         st = self._steps(pos, mask, batch.pred_len)
