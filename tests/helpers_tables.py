@@ -50,6 +50,6 @@ def synthetic_tracks(
     return pd.concat(parts, ignore_index=True)
 
 
-def synthetic_table(**kw) -> TrackTable:
-    """A canonical TrackTable from `synthetic_tracks(**kw)`, via the shared stages."""
-    return build_table(synthetic_tracks(**kw), StageSettings(), {"source": "tests/helpers_tables.py"})
+def synthetic_table(grid_hz: float = 15.0, **kw) -> TrackTable:
+    """A canonical TrackTable from `synthetic_tracks(**kw)`, via the shared stages, on a `grid_hz` grid."""
+    return build_table(synthetic_tracks(**kw), StageSettings(hz=grid_hz), {"source": "tests/helpers_tables.py"})

@@ -39,7 +39,7 @@ def test_train_then_evaluate(data, tmp_path):
     assert {"model.json", "weights.pt", "checkpoint.pt", "train_log.jsonl"} <= {p.name for p in out.iterdir()}
     r = _run("evaluate", "--model-dir", str(out), "--data", str(data), "--k", "5", "--out", str(tmp_path / "ev"))
     assert r.exit_code == 0, r.output
-    assert "| synth | all |" in r.output and "| synth | close-range |" in r.output
+    assert "| synth | all |" in r.output and "| synth | within 5 m |" in r.output
     assert "type=pedestrian" in r.output
     rows = json.loads((tmp_path / "ev" / "evaluation.json").read_text())["rows"]
     assert rows[0]["ade"] > 0 and rows[0]["agents"] > 0

@@ -232,7 +232,13 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @main.command("bench")
 @click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
-@click.option("--horizons", default="8,12,20", show_default=True, help="Prediction horizons (steps).")
+@click.option("--horizons", "--pred", "horizons", default="8,12,20", show_default=True,
+              help="Prediction horizons (grid steps), separated by commas; without --obs each must be one of the "
+                   "paper's (8, 12, 20), observed for 12, 20, 32 steps.")
+@click.option("--obs", type=int, default=None, help="Observed steps (any horizon then), e.g. --obs 8 --pred 12.")
+@click.option("--protocol", type=click.Choice(["folds", "leave-one-out"]), default="folds", show_default=True,
+              help="folds: test on each table's test fold (the paper); leave-one-out: the ETH/UCY benchmark "
+                   "(train on the other scene groups, test on each group).")
 @click.option("--quick", is_flag=True, help="Small preset CI can afford (seconds per model); still trains for real.")
 @click.option("--out", default="out/bench", show_default=True, type=click.Path(path_type=str))
 @click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
@@ -240,14 +246,15 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--epochs", type=int, default=None, help="Override every model's training epochs.")
 @click.option("--max-train-windows", type=int, default=None, help="Override every model's training-window cap.")
-def bench_cmd(models_spec: str, data: str, horizons: str, quick: bool, out: str, cache: str | None, seed: int,
-              device: str, epochs: int | None, max_train_windows: int | None) -> None:
+def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
+              cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
     from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
-    cfg = BenchConfig(data=data, models=parse_models(models_spec), horizons=parse_horizons(horizons), quick=quick,
-                      out=out, cache=cache, seed=seed, device=device, epochs=epochs,
-                      max_train_windows=max_train_windows)
+    cfg = BenchConfig(data=data, models=parse_models(models_spec),
+                      horizons=parse_horizons(horizons, any_length=obs is not None), quick=quick, out=out, cache=cache,
+                      seed=seed, device=device, epochs=epochs, max_train_windows=max_train_windows, obs=obs,
+                      protocol=protocol)
     report = run_bench(cfg)
     click.echo(report["markdown"])
     click.echo(timings_markdown(report["timings"]))

@@ -1,5 +1,7 @@
 """`trajkit bench`: train (or load from the cache) every requested zoo model for every horizon, evaluate on the test
-fold, and lay the results out as the paper's Table 1 (one row per model; ADE/FDE per dataset and horizon).
+windows of a protocol (trajkit.eval.protocols: the paper's test fold, or leave-one-scene-group-out), and lay the
+results out as the paper's Table 1 (one row per model; ADE/FDE per dataset and horizon), with close-range tables
+where the data has a controlled agent and, for leave-one-out, the per-group table beside the published figures.
 
 Trained models are cached under `<cache>/<name>-p<pred>-<key>/`, where the key hashes the model's name, its config,
 the training settings, the window spec, the SHA-256 of the data files and of the source of the model's module and of
@@ -21,11 +23,13 @@ import pandas as pd
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_texts
-from trajkit.eval.evaluation import METRICS, evaluate_model, summarise
+from trajkit.eval import protocols
+from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, summarise
+from trajkit.eval.metrics import CLOSE_RANGES_M
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
 from trajkit.models.training import train_config_for
-from trajkit.table.windows import HORIZONS, load_windows, spec_for_horizon, split_windows
+from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, spec_for_horizon
 
 QUICK_TEST_WINDOWS = 128
 """Test windows evaluated per horizon under --quick (a seeded draw); all of them otherwise."""
@@ -46,6 +50,17 @@ class BenchConfig:
     device: str = "cpu"
     epochs: int | None = None
     max_train_windows: int | None = None
+    obs: int | None = None  # observed steps; None: the paper's pairing of each horizon (HORIZONS)
+    protocol: str = "folds"  # one of protocols.PROTOCOLS
+
+    def window_spec(self, pred: int) -> WindowSpec:
+        """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
+        within = self.protocol == "folds"
+        if self.obs is None:
+            return WindowSpec(HORIZONS[spec_for_horizon(pred).pred_len], pred, within_fold=within)
+        spec = WindowSpec(self.obs, pred, within_fold=within)
+        spec.check()
+        return spec
 
 
 def parse_models(spec: str) -> list[str]:
@@ -61,14 +76,18 @@ def parse_models(spec: str) -> list[str]:
     return out
 
 
-def parse_horizons(spec: str) -> list[int]:
-    """Comma-separated prediction horizons, each one of the paper's (8, 12, 20)."""
+def parse_horizons(spec: str, any_length: bool = False) -> list[int]:
+    """Comma-separated prediction horizons, each one of the paper's (8, 12, 20), or any positive length when
+    `any_length` (the observed length is given separately)."""
     try:
         hs = [int(s) for s in spec.split(",") if s.strip()]
     except ValueError:
         raise TrajkitError(f"--horizons must be integers separated by commas, got {spec!r}") from None
     for h in hs:
-        spec_for_horizon(h)
+        if not any_length:
+            spec_for_horizon(h)
+        elif h < 1:
+            raise TrajkitError(f"a prediction horizon must be at least 1 step, got {h}")
     if not hs:
         raise TrajkitError("--horizons names no horizon")
     return hs
@@ -100,8 +119,10 @@ def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], s
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tuple[TrajectoryModel, dict[str, Any]]:
-    """The trained model of `name` for these splits: from the cache when its key matches, else trained and cached."""
+def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Path
+                   ) -> tuple[TrajectoryModel, dict[str, Any]]:
+    """The trained model of `name` for this fold: from the cache when its key matches, else trained and cached."""
+    splits = fold.splits
     sections = registry.load_config(name)
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
                             max_train_windows=cfg.max_train_windows)
@@ -109,9 +130,12 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
     cls = registry.get(name)
     # the config with every default filled in
     resolved = check_config(name, cls.default_config, sections["model"], types=cls.config_types)
-    key = cache_key(name, resolved, tcfg.identity(), spec, splits.train.data_hash, package_hash())
-    target = cache / f"{name}-p{spec['pred_len']}-{key}"
-    info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "cache_dir": str(target)}
+    split_id = {**spec, "protocol": cfg.protocol, "held_out": fold.name}
+    key = cache_key(name, resolved, tcfg.identity(), split_id, splits.train.data_hash, package_hash())
+    held = f"-{fold.name.lower()}" if fold.name else ""
+    target = cache / f"{name}-o{spec['obs_len']}p{spec['pred_len']}{held}-{key}"
+    info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "obs": spec["obs_len"],
+                            "held_out": fold.name, "cache_dir": str(target)}
     if (target / MODEL_FILE).is_file():
         t0 = time.perf_counter()
         model = cls.load(target)
@@ -125,7 +149,8 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
         tcfg.out_dir = str(tmp)  # checkpoint and train_log.jsonl travel with the cached model
         t0 = time.perf_counter()
         history = model.fit(splits.train, splits.val, tcfg)
-        info.update(cached=False, fit_s=round(time.perf_counter() - t0, 3), epochs=len(history))
+        info.update(cached=False, fit_s=round(time.perf_counter() - t0, 3), epochs=len(history),
+                    train_windows=len(splits.train), val_windows=len(splits.val))
         wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
         if wps:
             info["train_windows_per_s"] = round(sum(wps) / len(wps), 1)
@@ -133,37 +158,54 @@ def _train_or_load(name: str, splits: Any, cfg: BenchConfig, cache: Path) -> tup
     return model, info
 
 
+SUMMARY_GROUPS = ("all", *(close_group(r) for r in CLOSE_RANGES_M))
+"""The summary rows the bench keeps: all targets, and those close to the controlled agent."""
+
+
 def run_bench(cfg: BenchConfig) -> dict[str, Any]:
-    """Train/load and evaluate every model for every horizon; return results, timings and the Table 1 layout."""
+    """Train/load and evaluate every model for every horizon and fold of the protocol; return results, timings and
+    the tables (Table 1, close range, and the leave-one-out table with the published figures)."""
+    if cfg.protocol not in protocols.PROTOCOLS:
+        raise TrajkitError(f"unknown protocol {cfg.protocol!r}; known: {', '.join(protocols.PROTOCOLS)}")
     out = check_writable(cfg.out)  # made when the first file is written: a bad input leaves no empty folder
     cache = Path(cfg.cache) if cfg.cache else out / "models"
     results: list[dict[str, Any]] = []
     timings: list[dict[str, Any]] = []
-    data_hash = ""
+    data_hash, hz, folds_used = "", None, {}
     for h in cfg.horizons:
-        spec = spec_for_horizon(h)
+        spec = cfg.window_spec(h)
         ws = load_windows(cfg.data, spec)
-        data_hash = ws.data_hash
-        splits = split_windows(ws)
-        test = splits.test.limit(QUICK_TEST_WINDOWS if cfg.quick else None, seed=cfg.seed)
-        if len(test) == 0:
-            raise TrajkitError(f"{cfg.data}: no test-fold windows for horizon {h}")
-        for name in cfg.models:
-            model, info = _train_or_load(name, splits, cfg, cache)
-            t0 = time.perf_counter()
-            recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed)
-            info["eval_s"] = round(time.perf_counter() - t0, 3)
-            info["test_windows"] = len(test)
-            timings.append(info)
-            summ = summarise(recs)
-            for _, r in summ[summ["group"] == "all"].iterrows():
-                results.append({"model": name, "display": model.display_name, "horizon": h,
-                                **{k: r[k] for k in ("dataset", "agents", *METRICS)}})
-    table = table1(results, cfg.models, cfg.horizons)
-    report = {"data": str(cfg.data), "data_hash": data_hash, "quick": cfg.quick, "epochs": cfg.epochs,
-              "max_train_windows": cfg.max_train_windows, "models": cfg.models,
+        data_hash, hz = ws.data_hash, ws.hz
+        for fold in protocols.make_folds(ws, cfg.protocol):
+            folds_used[fold.name or "test fold"] = fold.scenes
+            test = fold.splits.test.limit(QUICK_TEST_WINDOWS if cfg.quick else None, seed=cfg.seed)
+            if len(test) == 0:
+                raise TrajkitError(f"{cfg.data}: no test windows for horizon {h}"
+                                   + (f" in {fold.name}" if fold.name else ""))
+            for name in cfg.models:
+                model, info = _train_or_load(name, fold, cfg, cache)
+                t0 = time.perf_counter()
+                recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed)
+                info["eval_s"] = round(time.perf_counter() - t0, 3)
+                info["test_windows"] = len(test)
+                timings.append(info)
+                summ = summarise(recs)
+                for _, r in summ[summ["group"].isin(SUMMARY_GROUPS)].iterrows():
+                    results.append({"model": name, "display": model.display_name, "horizon": h, "obs": spec.obs_len,
+                                    "dataset": fold.name or r["dataset"], "group": r["group"],
+                                    **{k: r[k] for k in ("agents", *METRICS)}})
+    overall = [r for r in results if r["group"] == "all"]
+    table = table1(overall, cfg.models, cfg.horizons)
+    report = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
+              "folds": folds_used, "quick": cfg.quick, "epochs": cfg.epochs,
+              "max_train_windows": cfg.max_train_windows, "models": cfg.models, "obs": cfg.obs,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table)
+    close = close_markdown(results, cfg.models, cfg.horizons)
+    if close:
+        md += "\n" + close
+    if cfg.protocol == "leave-one-out":
+        md += "\n" + loo_markdown(results, cfg.models, cfg.horizons, folds_used)
     write_texts(out, {"table1.md": md, "table1.csv": table.to_csv(index=False),
                       "table1.json": json.dumps(_no_nan(report), indent=2) + "\n"})
     report["markdown"] = md
@@ -195,9 +237,67 @@ def table_markdown(table: pd.DataFrame) -> str:
     return markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1))
 
 
+def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> str:
+    """ADE / FDE (m) overall and within each close range of the controlled agent, per dataset with one; '' if none."""
+    df = pd.DataFrame(results)
+    if not len(df) or not df["group"].isin(SUMMARY_GROUPS[1:]).any():
+        return ""
+    parts = []
+    for ds in sorted(df.loc[df["group"] != "all", "dataset"].unique()):
+        cols = ["Model"] + [f"{h} {g}" for h in horizons for g in SUMMARY_GROUPS]
+        rows = []
+        for name in models:
+            row = [registry.get(name).display_name]
+            for h in horizons:
+                for g in SUMMARY_GROUPS:
+                    sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h) & (df["group"] == g)]
+                    row.append(_pair(sel))
+            rows.append(row)
+        first = df[(df["dataset"] == ds) & (df["horizon"] == horizons[0])]
+        counts = ", ".join(f"{g}: {int(first.loc[first['group'] == g, 'agents'].max())}" for g in SUMMARY_GROUPS
+                           if (first["group"] == g).any())
+        parts.append(f"{ds}: ADE / FDE (m) by distance to the controlled agent at the last observed step "
+                     f"(targets at horizon {horizons[0]}: {counts})\n\n"
+                     + markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1), fmt=str))
+    return "\n".join(parts)
+
+
+def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int],
+                 folds_used: dict[str, list[str]]) -> str:
+    """The leave-one-out table (ADE / FDE and best-of-20 per held-out group) with the published rows beneath."""
+    df = pd.DataFrame([r for r in results if r["group"] == "all"])
+    groups = [g for g in protocols.ETH_UCY_GROUPS if g in folds_used]
+    parts = []
+    for h in horizons:
+        rows = []
+        for name in models:
+            row = [registry.get(name).display_name]
+            for g in groups:
+                sel = df[(df["model"] == name) & (df["dataset"] == g) & (df["horizon"] == h)]
+                row.append(_pair(sel) + (f" ({_pair(sel, 'min_ade', 'min_fde')})" if len(sel) else ""))
+            rows.append(row)
+        for pub, by_group in protocols.PUBLISHED_ETH_UCY.items():
+            rows.append([f"{pub} (Social GAN, published)"]
+                        + [" / ".join(f"{v:.2f}" for v in by_group[g]) if g in by_group else "–" for g in groups])
+        obs = int(df[df["horizon"] == h]["obs"].iloc[0]) if len(df[df["horizon"] == h]) else 0
+        scenes = "; ".join(f"{g} = {', '.join(folds_used[g])}" for g in groups)
+        parts.append(f"Leave-one-out, {obs} -> {h} steps: ADE / FDE (m) of the mean prediction (best-of-20 in "
+                     f"brackets); held out: {scenes}\n\n"
+                     + markdown.table(["Model", *groups], rows, align=["---"] + ["---:"] * len(groups), fmt=str))
+    return "\n".join(parts)
+
+
+def _pair(sel: pd.DataFrame, a: str = "ade", b: str = "fde") -> str:
+    """'ADE / FDE' of a one-row selection, '–' when empty."""
+    if not len(sel) or pd.isna(sel[a].iloc[0]):
+        return "–"
+    return f"{float(sel[a].iloc[0]):.2f} / {float(sel[b].iloc[0]):.2f}"
+
+
 def timings_markdown(timings: list[dict[str, Any]]) -> str:
     """Per model and horizon: cached or trained, fit and evaluation seconds, training windows/s."""
-    rows = ([t["model"], t["horizon"], "yes" if t["cached"] else "no", f"{t.get('fit_s', 0):.2f}", f"{t['eval_s']:.2f}",
+    rows = ([t["model"] + (f" ({t['held_out']})" if t.get("held_out") else ""), t["horizon"],
+             "yes" if t["cached"] else "no", f"{t.get('fit_s', 0):.2f}", f"{t['eval_s']:.2f}",
              t.get("train_windows_per_s", "–"), t["test_windows"]] for t in timings)
     return markdown.table(["model", "horizon", "cached", "fit s", "eval s", "train windows/s", "test windows"], rows,
                           align=["---", "---:", "---", "---:", "---:", "---:", "---:"], fmt=str)

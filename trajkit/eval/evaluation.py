@@ -12,7 +12,7 @@ import torch
 from trajkit.core import markdown
 from trajkit.core.progress import progress
 from trajkit.eval import metrics
-from trajkit.models.base import TrajectoryModel
+from trajkit.models.base import TrajectoryModel, check_rate
 from trajkit.table.schema import AGENT_TYPES
 from trajkit.table.windows import WindowSet
 
@@ -21,7 +21,9 @@ METRICS = ("ade", "fde", "nll", "min_ade", "min_fde")
 
 def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batch_size: int = 128, seed: int = 0
                    ) -> pd.DataFrame:
-    """Per-target records (dataset, scene, start_frame, agent_id, agent_type, close_range, has_robot, metrics)."""
+    """Per-target records (dataset, scene, start_frame, agent_id, agent_type, has_robot, robot_dist (m to the
+    controlled agent at the last observed step, inf without one), close_range (within CLOSE_RANGE_M), metrics)."""
+    check_rate(model, windows.hz, "evaluation windows")
     recs: list[pd.DataFrame] = []
     for bi, batch in enumerate(progress(windows.batches(batch_size), desc=f"evaluate {model.name}",
                                         total=windows.n_batches(batch_size))):
@@ -42,7 +44,7 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
             s = samples.detach().cpu().float()[:, sel]
             row["min_ade"] = metrics.min_ade(s, gt, fmask)
             row["min_fde"] = metrics.min_fde(s, gt, fmask)
-        close = metrics.close_range(batch.pos[:, :, obs - 1], batch.robot_pos[:, obs - 1], batch.has_robot)
+        dist = metrics.robot_distance(batch.pos[:, :, obs - 1], batch.robot_pos[:, obs - 1], batch.has_robot)
         b_idx, _ = torch.nonzero(sel, as_tuple=True)
         b_np = b_idx.numpy()
         df = pd.DataFrame({k_: v.numpy().astype(np.float64) for k_, v in row.items()})
@@ -52,7 +54,8 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
         df.insert(3, "agent_id", batch.agent_id[sel].numpy())
         df.insert(4, "agent_type", np.asarray(AGENT_TYPES, dtype=object)[batch.types[sel].numpy()])
         df.insert(5, "has_robot", batch.has_robot[b_idx].numpy())
-        df.insert(6, "close_range", close[sel].numpy())
+        df.insert(6, "robot_dist", dist[sel].numpy().astype(np.float64))
+        df.insert(7, "close_range", df["robot_dist"].to_numpy() <= metrics.CLOSE_RANGE_M)
         recs.append(df)
     out = pd.concat(recs, ignore_index=True) if recs else pd.DataFrame(columns=["dataset", *METRICS])
     for m in METRICS:
@@ -62,15 +65,22 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
 
 
 def summarise(records: pd.DataFrame) -> pd.DataFrame:
-    """Mean of each metric per dataset: overall, per agent type, and for close-range agents (rows `group`)."""
+    """Mean of each metric per dataset: overall, per agent type, and for the agents within each of CLOSE_RANGES_M
+    of the controlled agent (groups `within 5 m`, `within 2 m`; only where the dataset has one) (rows `group`)."""
     parts = []
     for ds, g in records.groupby("dataset", sort=True):
         parts.append(_row(ds, "all", g))
         for t, gt in g.groupby("agent_type", sort=True):
             parts.append(_row(ds, f"type={t}", gt))
         if g["has_robot"].any():
-            parts.append(_row(ds, "close-range", g[g["close_range"]]))
+            for r in metrics.CLOSE_RANGES_M:
+                parts.append(_row(ds, close_group(r), g[g["robot_dist"] <= r]))
     return pd.DataFrame(parts)
+
+
+def close_group(radius: float) -> str:
+    """The summary group name of the targets within `radius` m of the controlled agent."""
+    return f"within {radius:g} m"
 
 
 def _row(dataset: str, group: str, g: pd.DataFrame) -> dict[str, Any]:

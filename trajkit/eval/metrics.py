@@ -14,6 +14,8 @@ from trajkit.models.gaussian import bivariate_nll
 
 CLOSE_RANGE_M = 5.0
 """An agent is close-range when within this distance of the controlled agent at the last observed step."""
+CLOSE_RANGES_M = (5.0, 2.0)
+"""The close-range radii reported beside the overall figures (issue 11: within 5 m and within 2 m of the vehicle)."""
 
 
 def displacement(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -56,6 +58,14 @@ def min_fde(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torc
     """Best-of-k FDE [M] from samples [k, M, P, 2]: the smallest final error of any one sample."""
     per = torch.stack([fde(s, gt, mask) for s in samples])
     return per.min(dim=0).values
+
+
+def robot_distance(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_present: torch.Tensor) -> torch.Tensor:
+    """[B, N] distance (m) of each agent to the controlled agent at the last observed step; +inf without one.
+
+    pos_last [B, N, 2], robot_last [B, 2], robot_present [B]."""
+    d = displacement(pos_last, robot_last[:, None, :])
+    return torch.where(robot_present[:, None], d, torch.full_like(d, float("inf")))
 
 
 def close_range(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_present: torch.Tensor,

@@ -15,6 +15,7 @@ from trajkit.core.errors import TrajkitError
 from trajkit.models.gaussian import samples
 from trajkit.models.training import TrainConfig, load_tensors, train_model
 from trajkit.table.batch import Batch, Prediction, require_finite, slice_batch, window_chunks
+from trajkit.table.schema import GRID_HZ
 
 
 class TrajectoryModel(ABC):
@@ -100,6 +101,27 @@ def check_config(name: str, defaults: dict[str, Any], config: dict[str, Any] | N
     return check_against_defaults(name, defaults, config, source or f"model {name!r} config", section, types)
 
 
+def horizon_of(train: Any) -> dict[str, Any]:
+    """The horizon a model is trained for: obs_len and pred_len in grid steps and the grid rate hz of the windows."""
+    return {"obs_len": int(train.spec.obs_len), "pred_len": int(train.spec.pred_len), "hz": float(train.hz)}
+
+
+def read_horizon(raw: dict[str, Any]) -> dict[str, Any]:
+    """A saved horizon with its types (models saved before the rate was recorded were trained at 15 Hz)."""
+    out: dict[str, Any] = {k: int(v) for k, v in raw.items() if k != "hz"}
+    if out:
+        out["hz"] = float(raw.get("hz", GRID_HZ))
+    return out
+
+
+def check_rate(model: TrajectoryModel, hz: float, source: str = "windows") -> None:
+    """Refuse to run a model trained on one grid rate on windows of another (its steps would mean other times)."""
+    trained = (getattr(model, "horizon", None) or {}).get("hz")
+    if trained is not None and abs(float(trained) - float(hz)) > 1e-9:
+        raise TrajkitError(f"{source}: model {model.name!r} was trained on a {float(trained):g} Hz grid; these windows "
+                           f"are at {float(hz):g} Hz")
+
+
 def chunked_samples(batch: Batch, k: int, budget: int, roll: Callable[[Batch], torch.Tensor]) -> torch.Tensor:
     """k sampled roll-outs per window, [k, B, N, P, 2], in passes of windows whose graphs hold at most about
     `budget / k` edges (bounded memory); `roll(sub)` returns the k roll-outs of the windows `sub` as [k * b, ...]."""
@@ -126,7 +148,7 @@ class TorchTrajectoryModel(TrajectoryModel):
         super().__init__(check_config(getattr(self, "name", type(self).__name__), self.default_config, config,
                                       types=self.config_types))
         self.stats: dict[str, list[float]] = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
-        self.horizon: dict[str, int] = {}
+        self.horizon: dict[str, Any] = {}
         self.extra: dict[str, Any] = {}
         self.data_hash: str = ""
         self.history: list[dict[str, Any]] = []
@@ -180,7 +202,7 @@ class TorchTrajectoryModel(TrajectoryModel):
     def set_data(self, train: Any) -> None:
         """Take the standardisation statistics, horizon and data hash from a WindowSet."""
         self.stats = train.stats
-        self.horizon = {"obs_len": train.spec.obs_len, "pred_len": train.spec.pred_len}
+        self.horizon = horizon_of(train)
         self.data_hash = train.data_hash
 
     def fit(self, train: Any, val: Any, config: Any = None) -> list[dict[str, Any]]:
@@ -222,7 +244,7 @@ class TorchTrajectoryModel(TrajectoryModel):
         """Read a model written by `save`; refuse one of another model, or weights that do not fit the config."""
         meta = read_model_meta(directory, expect_name=cls.name)
         model = cls(meta.get("config"))
-        model.horizon = {k: int(v) for k, v in meta.get("horizon", {}).items()}
+        model.horizon = read_horizon(meta.get("horizon", {}))
         model.stats = meta["stats"]
         model.extra = meta.get("extra", {})
         model.data_hash = meta.get("data_hash", "")

@@ -16,7 +16,14 @@ import numpy as np
 import torch
 
 from trajkit.models import registry
-from trajkit.models.base import TrajectoryModel, check_config, read_model_meta, write_model_meta
+from trajkit.models.base import (
+    TrajectoryModel,
+    check_config,
+    horizon_of,
+    read_horizon,
+    read_model_meta,
+    write_model_meta,
+)
 from trajkit.models.gaussian import samples
 from trajkit.table.batch import Batch, Prediction, require_finite
 from trajkit.table.schema import GRID_HZ
@@ -83,7 +90,7 @@ class CTRV(TrajectoryModel):
         self.sigma = np.zeros((0, 2))
         self.rho = np.zeros(0)
         self.stats: dict[str, list[float]] = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
-        self.horizon: dict[str, int] = {}
+        self.horizon: dict[str, Any] = {}
         self.data_hash = ""
 
     def _mean(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
@@ -96,13 +103,13 @@ class CTRV(TrajectoryModel):
         out = np.zeros((b, n, batch.pred_len, 2))
         if present.any():
             out[present] = ctrv_rollout(pos[present], mask[present], batch.pred_len, int(self.config["window"]),
-                                        min_speed=float(self.config["min_speed"]))
+                                        hz=batch.hz, min_speed=float(self.config["min_speed"]))
         return out, present
 
     def fit(self, train: Any, val: Any, config: Any = None) -> list[dict[str, Any]]:
         """Measure per-step residual sigmas and rho of the mean forecast on (up to fit_windows) training windows."""
         self.stats = train.stats
-        self.horizon = {"obs_len": train.spec.obs_len, "pred_len": train.spec.pred_len}
+        self.horizon = horizon_of(train)
         self.data_hash = train.data_hash
         sub = train.limit(int(self.config["fit_windows"]), seed=0)
         p = train.spec.pred_len
@@ -160,7 +167,7 @@ class CTRV(TrajectoryModel):
         """Read a CTRV written by `save`."""
         meta = read_model_meta(directory, expect_name=cls.name)
         m = cls(meta.get("config"))
-        m.horizon = meta.get("horizon", {})
+        m.horizon = read_horizon(meta.get("horizon", {}))
         m.stats = meta["stats"]
         m.data_hash = meta.get("data_hash", "")
         m.sigma = np.asarray(meta["extra"]["sigma"], np.float64).reshape(-1, 2)

@@ -43,10 +43,20 @@ def card_path(name: str) -> Path:
 
 def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str, Any]]:
     """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
-    --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing)."""
+    --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing). A
+    variant's file says `base = "<model>"` and gives only the keys it changes."""
     cls = get(name)
     p = Path(path) if path is not None else config_path(name)
     raw = read_toml(p, "config file")
+    base = raw.pop("base", None)
+    if base is not None:  # a variant: the sections of another zoo config, with this file's keys on top
+        if not isinstance(base, str) or base == name:
+            raise TrajkitError(f"{p}: 'base' must name another zoo model, got {base!r}")
+        parent = load_config(base)
+        for sec, table in raw.items():
+            if isinstance(table, dict) and sec in parent:
+                raw[sec] = {**parent[sec], **table}
+        raw = {**parent, **raw}
     unknown = sorted(set(raw) - set(CONFIG_SECTIONS))
     if unknown:
         raise TrajkitError(f"{p}: unknown section(s) {unknown}; known: {', '.join(CONFIG_SECTIONS)}")

@@ -22,6 +22,7 @@ from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
+from trajkit.table.batch import slice_batch, window_chunks
 
 if TYPE_CHECKING:
     from trajkit.table.windows import WindowSet
@@ -62,6 +63,7 @@ class TrainConfig:
     device: str = "cpu"
     max_train_windows: int | None = None
     max_val_windows: int | None = None
+    max_edges: int = 12000  # a batch whose graphs hold more edges is split into passes, gradients accumulated
     out_dir: str | None = None
     resume: bool = False
 
@@ -111,15 +113,25 @@ def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: in
     with torch.set_grad_enabled(training):
         for batch in bar:
             batch = batch.to(model.device)
-            loss = model.loss(batch)
-            if not torch.isfinite(loss):
-                raise TrajkitError(f"training of {model.name!r} diverged: loss {loss.item()} at epoch {epoch + 1}")
             if training:
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+            # crowded windows (a hundred agents: ten thousand edges each) go in passes of at most cfg.max_edges
+            # edges, each pass's loss weighted by its share of the windows; one pass (the same loss) otherwise
+            parts = window_chunks(batch, cfg.max_edges)
+            loss_value = 0.0
+            for sl in parts:
+                sub = batch if len(parts) == 1 else slice_batch(batch, sl)
+                loss = model.loss(sub)
+                if not torch.isfinite(loss):
+                    raise TrajkitError(f"training of {model.name!r} diverged: loss {loss.item()} at epoch {epoch + 1}")
+                share = sub.size / batch.size
+                if training:
+                    (loss * share if len(parts) > 1 else loss).backward()
+                loss_value += float(loss.detach()) * share
+            if training:
                 torch.nn.utils.clip_grad_norm_(model.net.parameters(), cfg.clip_norm)
                 opt.step()
-            total += float(loss.detach()) * batch.size
+            total += loss_value * batch.size
             n += batch.size
             if hasattr(bar, "set_postfix"):
                 bar.set_postfix(loss=f"{total / n:.4f}")

@@ -14,7 +14,7 @@ from typing import Any
 import torch
 
 from trajkit.core.errors import TrajkitError
-from trajkit.table.schema import AGENT_TYPES
+from trajkit.table.schema import AGENT_TYPES, GRID_HZ
 
 TYPE_INDEX = {name: i for i, name in enumerate(AGENT_TYPES)}
 """Agent-type id used in `Batch.types`: the position of the type in schema.AGENT_TYPES."""
@@ -45,6 +45,7 @@ class Batch:
                                     step and in at least 50% of observed steps)
     robot_pos   [B, T, 2]    float  the controlled agent's past and planned future path (0 where absent)
     robot_mask  [B, T]       bool   controlled agent present at that step (all False when there is none)
+    hz                       float  the grid rate: consecutive steps are 1 / hz seconds apart
     """
 
     pos: torch.Tensor
@@ -59,6 +60,7 @@ class Batch:
     dataset: list[str] = field(default_factory=list)
     start_frame: torch.Tensor | None = None
     agent_id: torch.Tensor | None = None
+    hz: float = GRID_HZ
 
     @property
     def size(self) -> int:

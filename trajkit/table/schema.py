@@ -1,4 +1,5 @@
-"""The canonical track table: one row per agent per 15 Hz step, its Arrow schema, metadata, and validated I/O.
+"""The canonical track table: one row per agent per grid step (15 Hz unless a spec says otherwise), its Arrow
+schema, metadata, and validated I/O.
 
 This module alone owns the table's layout (documented in docs/format.md). Pipelines write it with
 `write_table`; the zoo reads it with `read_table`, which refuses any file that does not match.
@@ -24,6 +25,7 @@ from trajkit.core.io import atomic_path
 SCHEMA_VERSION = 1
 METADATA_KEY = b"trajkit"
 GRID_HZ = 15.0
+"""The default grid rate; a table's own rate is `TrackTable.grid_hz` (metadata `grid_hz`)."""
 N_FOLDS = 5
 
 AGENT_TYPES: tuple[str, ...] = (
@@ -72,6 +74,11 @@ class TrackTable:
         return sorted(self.df["scene"].unique().tolist())
 
     @property
+    def grid_hz(self) -> float:
+        """The table's grid rate in Hz: frame k is at t = k / grid_hz seconds since the recording's frame 0."""
+        return grid_hz_of(self.meta)
+
+    @property
     def test_fold(self) -> int:
         """The held-out fold that the standardisation was not fitted on."""
         return int(self.meta["standardisation"]["test_fold"])
@@ -85,6 +92,14 @@ class TrackTable:
     def std(self) -> np.ndarray:
         """Standardisation std, [x, y], in metres."""
         return np.asarray(self.meta["standardisation"]["std"], dtype=np.float64)
+
+
+def grid_hz_of(meta: dict[str, Any], source: str = "table") -> float:
+    """The grid rate recorded in a table's metadata (15 Hz for tables written before the rate was recorded)."""
+    hz = meta.get("grid_hz", GRID_HZ)
+    if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not np.isfinite(hz) or hz <= 0:
+        raise TrajkitError(f"{source}: metadata 'grid_hz' must be a positive number, got {hz!r}")
+    return float(hz)
 
 
 def _string_array(col: pd.Series, typ: pa.DataType) -> pa.Array:
@@ -129,8 +144,9 @@ def _is_sorted(scene: np.ndarray, frame: np.ndarray, agent: np.ndarray, strict: 
     return bool(((ds > 0) | ((ds == 0) & ((df_ > 0) | ((df_ == 0) & last)))).all())
 
 
-def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
-    """Check that `df` has the canonical columns, types and value ranges; raise TrajkitError naming the column."""
+def validate_frame(df: pd.DataFrame, source: str = "table", hz: float = GRID_HZ) -> None:
+    """Check that `df` has the canonical columns, types and value ranges (t = frame / `hz`); raise TrajkitError
+    naming the column."""
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise TrajkitError(f"{source}: missing column(s) {', '.join(missing)}")
@@ -163,8 +179,8 @@ def validate_frame(df: pd.DataFrame, source: str = "table") -> None:
     fold = df["fold"].to_numpy()
     if len(fold) and (fold.min() < 0 or fold.max() >= N_FOLDS):
         raise TrajkitError(f"{source}: column 'fold' must be in 0..{N_FOLDS - 1}")
-    if len(df) and not np.allclose(df["t"].to_numpy(), df["frame"].to_numpy() / GRID_HZ, atol=1e-9):
-        raise TrajkitError(f"{source}: column 't' must equal frame / {GRID_HZ:g}")
+    if len(df) and not np.allclose(df["t"].to_numpy(), df["frame"].to_numpy() / hz, atol=1e-9):
+        raise TrajkitError(f"{source}: column 't' must equal frame / {hz:g} (the grid rate)")
     scene, frame, agent = _sort_codes(df)
     if not _is_sorted(scene, frame, agent, strict=False):
         order = np.lexsort((agent, frame, scene))
@@ -189,7 +205,7 @@ def write_table(table: TrackTable, path: str | os.PathLike) -> Path:
     Output is deterministic: the same rows and metadata give byte-identical files.
     """
     df = sort_frame(table.df)
-    validate_frame(df, str(path))
+    validate_frame(df, str(path), grid_hz_of(table.meta, str(path)))
     meta = dict(table.meta)
     meta["schema_version"] = SCHEMA_VERSION
     arrow = _to_arrow(df)
@@ -234,7 +250,7 @@ def read_table(path: str | os.PathLike) -> TrackTable:
         raise TrajkitError(f"{path}: unexpected column(s) {', '.join(extra)}")
     df = pq.read_table(path, read_dictionary=["dataset", "scene"]).to_pandas()
     df["agent_type"] = df["agent_type"].astype(str).astype(pd.CategoricalDtype(AGENT_TYPES))
-    validate_frame(df, str(path))
+    validate_frame(df, str(path), grid_hz_of(meta, str(path)))
     return TrackTable(df=df, meta=meta)
 
 

@@ -1,5 +1,6 @@
-"""The shared pipeline stages after a reader: world-frame tracks -> 15 Hz grid -> type filter -> folds ->
-standardisation -> a canonical TrackTable. Every dataset pipeline (SDD, ARATH, DUT, CITR) ends here.
+"""The shared pipeline stages after a reader: world-frame tracks -> the grid (15 Hz unless `[stages] hz` says
+otherwise) -> type filter -> folds -> standardisation -> a canonical TrackTable. Every dataset pipeline (SDD, ARATH,
+DUT, CITR, ETH/UCY) ends here.
 """
 
 from __future__ import annotations
@@ -35,8 +36,10 @@ class StageSettings:
 
     def check(self) -> None:
         """Refuse settings that cannot give a valid table."""
-        if self.hz != GRID_HZ:
-            raise TrajkitError(f"the canonical table is on a {GRID_HZ:g} Hz grid; got hz = {self.hz}")
+        if not (np.isfinite(self.hz) and 0 < self.hz <= 1000):
+            raise TrajkitError(f"hz must be a grid rate in (0, 1000] Hz, got {self.hz}")
+        if not (np.isfinite(self.max_gap_s) and self.max_gap_s > 0):
+            raise TrajkitError(f"max_gap_s must be positive, got {self.max_gap_s}")
         if self.n_folds != N_FOLDS:
             raise TrajkitError(f"the canonical table has {N_FOLDS} folds; got n_folds = {self.n_folds}")
         if not 0 <= self.test_fold < self.n_folds:

@@ -1,4 +1,7 @@
-"""Windows from canonical track tables: `obs_len + pred_len` consecutive 15 Hz steps of one scene, inside one fold.
+"""Windows from canonical track tables: `obs_len + pred_len` consecutive grid steps of one scene, inside one fold.
+
+Lengths are in steps of the tables' grid (`TrackTable.grid_hz`, 15 Hz unless the spec said otherwise); every table of
+one window set has the same rate, and the batches carry it (`Batch.hz`) for every metre-per-second conversion.
 
 Data flow: TrackTable(s) -> `build_windows` (vectorised, per scene) -> `WindowSet` -> `split_windows` (test fold from
 the table metadata; validation a held-out time block at the end of each scene's other folds, with a gap of one window
@@ -26,16 +29,20 @@ from trajkit.table.batch import TARGET_MIN_OBS_FRACTION, Batch, target_rule
 from trajkit.table.schema import AGENT_TYPES, GRID_HZ, TrackTable, read_tables
 
 HORIZONS: dict[int, int] = {8: 12, 12: 20, 20: 32}
-"""The paper's horizon pairs, pred_len -> obs_len (0.53/0.8/1.33 s predicted from 0.8/1.33/2.13 s observed)."""
+"""The paper's horizon pairs, pred_len -> obs_len (at 15 Hz: 0.53/0.8/1.33 s predicted from 0.8/1.33/2.13 s
+observed)."""
 
 
 @dataclass(frozen=True)
 class WindowSpec:
-    """Which windows to cut: lengths in 15 Hz steps, and the stride between window starts (in frames)."""
+    """Which windows to cut: lengths in grid steps, the stride between window starts (in frames), and whether a
+    window must lie inside one fold (the paper's 5-fold protocol; False for leave-one-scene-out protocols, where
+    whole scenes are held out)."""
 
     obs_len: int
     pred_len: int
     stride: int = 1
+    within_fold: bool = True
 
     @property
     def total(self) -> int:
@@ -73,6 +80,7 @@ class _Rows:
     scene_names: list[str]
     scene_dataset: list[str]
     scene_test_fold: np.ndarray  # int per scene code
+    hz: float = GRID_HZ  # the grid rate of every table
 
     @property
     def n_agent_codes(self) -> int:
@@ -101,6 +109,11 @@ class WindowSet:
 
     def __len__(self) -> int:
         return int(len(self.row_start))
+
+    @property
+    def hz(self) -> float:
+        """The grid rate of the windows' tables (Hz): step k of a window is k / hz seconds after its start."""
+        return self.rows.hz
 
     @property
     def stats(self) -> dict[str, list[float]]:
@@ -172,16 +185,15 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
 
     robot_pos = np.zeros((b, t_len, 2), np.float32)
     robot_mask = np.zeros((b, t_len), bool)
+    robot_row = np.zeros(len(ridx), bool)
     if ctrl.any():
-        # one controlled agent per window: the lowest agent code present at any step
-        c_w, c_s, c_a, c_r = wid[ctrl], step[ctrl], rows.agent[ridx[ctrl]], ridx[ctrl]
-        lowest = np.full(b, np.iinfo(np.int64).max)
-        np.minimum.at(lowest, c_w, c_a)
-        keep = c_a == lowest[c_w]
-        robot_pos[c_w[keep], c_s[keep]] = rows.xy[c_r[keep]]
-        robot_mask[c_w[keep], c_s[keep]] = True
+        chosen = _choose_controlled(wid, step, rows.agent[ridx], ctrl, rows.xy[ridx], b, obs)
+        robot_row = ctrl & (rows.agent[ridx] == chosen[wid])
+        robot_pos[wid[robot_row], step[robot_row]] = rows.xy[ridx[robot_row]]
+        robot_mask[wid[robot_row], step[robot_row]] = True
 
-    nc = ~ctrl
+    # every other agent, other controlled agents included (as neighbours that are never prediction targets)
+    nc = ~robot_row
     wid, step, ridx = wid[nc], step[nc], ridx[nc]
     n_codes = rows.n_agent_codes
     key = wid.astype(np.int64) * n_codes + rows.agent[ridx]
@@ -205,8 +217,10 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
     mask[wid, local, step] = True
     types[wid, local] = rows.types[ridx]
     agent_id[wid, local] = rows.agent[ridx]
+    is_ctrl = np.zeros((b, n_max), bool)
+    is_ctrl[wid, local] = rows.controlled[ridx]
     n_obs = mask[:, :, :obs].sum(axis=2)
-    target = target_rule(n_obs, mask[:, :, obs - 1], obs)
+    target = target_rule(n_obs, mask[:, :, obs - 1], obs) & ~is_ctrl
     return Batch(
         pos=torch.from_numpy(pos),
         mask=torch.from_numpy(mask),
@@ -220,7 +234,35 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
         dataset=[rows.scene_dataset[s] for s in ws.scene[idx]],
         start_frame=torch.from_numpy(ws.start_frame[idx].copy()),
         agent_id=torch.from_numpy(agent_id),
+        hz=rows.hz,
     )
+
+
+def _choose_controlled(wid: np.ndarray, step: np.ndarray, agent: np.ndarray, ctrl: np.ndarray, xy: np.ndarray,
+                       b: int, obs: int) -> np.ndarray:
+    """[b] agent code of each window's controlled agent (the robot input; -1 where none): of the controlled agents
+    present at the last observed step, the one nearest to any other agent present there (ties: the lowest code);
+    in a window with none there, the lowest code present at any step. Decided by the past alone."""
+    chosen = np.full(b, np.iinfo(np.int64).max)
+    np.minimum.at(chosen, wid[ctrl], agent[ctrl])
+    last = step == obs - 1
+    cand, ppl = np.flatnonzero(ctrl & last), np.flatnonzero(~ctrl & last)
+    if len(cand):
+        # pairs (candidate, person) of the same window: candidates and people sorted by window
+        cand = cand[np.argsort(wid[cand], kind="stable")]
+        ppl = ppl[np.argsort(wid[ppl], kind="stable")]
+        p_start = np.searchsorted(wid[ppl], wid[cand], "left")
+        n_p = np.searchsorted(wid[ppl], wid[cand], "right") - p_start
+        dist = np.full(len(cand), np.inf)
+        if n_p.sum():
+            ci = np.repeat(np.arange(len(cand)), n_p)
+            pj = ppl[np.arange(int(n_p.sum())) - np.repeat(np.cumsum(n_p) - n_p, n_p) + np.repeat(p_start, n_p)]
+            d = np.hypot(*(xy[cand[ci]] - xy[pj]).T)
+            np.minimum.at(dist, ci, d)
+        order = np.lexsort((agent[cand], dist, wid[cand]))
+        first = order[np.r_[True, wid[cand][order][1:] != wid[cand][order][:-1]]]
+        chosen[wid[cand[first]]] = agent[cand[first]]
+    return np.where(chosen == np.iinfo(np.int64).max, -1, chosen)
 
 
 def _flatten(tables: Sequence[TrackTable]) -> _Rows:
@@ -231,6 +273,10 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
     names: list[str] = []
     datasets: list[str] = []
     test_folds: list[int] = []
+    rates = sorted({t.grid_hz for t in tables})
+    if len(rates) > 1:
+        raise TrajkitError(f"tables on different grid rates ({', '.join(f'{r:g} Hz' for r in rates)}) cannot be "
+                           "mixed in one window set: resample them to one rate with the spec's [stages] hz")
     agent_offset = 0
     type_index = {t: i for i, t in enumerate(AGENT_TYPES)}
     for table in tables:
@@ -271,6 +317,7 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
         scene_names=names,
         scene_dataset=datasets,
         scene_test_fold=np.asarray(test_folds, dtype=np.int64),
+        hz=rates[0] if rates else GRID_HZ,
     )
 
 
@@ -298,7 +345,7 @@ def _scene_windows(rows: _Rows, lo: int, hi: int, spec: WindowSpec) -> dict[str,
         return empty
     i = np.arange(n_f - t_len + 1)
     contiguous = (uframes[i + t_len - 1] - uframes[i]) == t_len - 1
-    same_fold = ufold[i] == ufold[i + t_len - 1]
+    same_fold = ufold[i] == ufold[i + t_len - 1] if spec.within_fold else np.ones(len(i), bool)
     on_stride = (uframes[i] - uframes[0]) % spec.stride == 0
     report["spanning_empty_frame"] = report["candidate_starts"] - int(contiguous.sum())
     report["spanning_fold_boundary"] = int((contiguous & ~same_fold).sum())
@@ -377,7 +424,8 @@ def build_windows(tables: Sequence[TrackTable], spec: WindowSpec, data_hash: str
         parts.append(part)
     if longest[0] < spec.total:
         raise TrajkitError(
-            f"{source}: horizon of {spec.obs_len}+{spec.pred_len} = {spec.total} steps ({spec.total / GRID_HZ:.2f} s) "
+            f"{source}: horizon of {spec.obs_len}+{spec.pred_len} = {spec.total} steps "
+            f"({spec.total / rows.hz:.2f} s at {rows.hz:g} Hz) "
             f"is longer than any scene (longest: {longest[1] or '-'}, {longest[0]} frames)"
         )
     report = {k: int(sum(p["report"][k] for p in parts)) for k in parts[0]["report"]} if parts else {}
@@ -418,19 +466,20 @@ VAL_FRACTION = 0.2
 """The validation block: this fraction of each scene's non-test frames, at their end."""
 
 
-def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION) -> Splits:
+def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION, test_fold: bool = True) -> Splits:
     """Test windows are those in each table's test fold. Validation is a held-out time block per scene: the
     windows that start in the last `val_fraction` of the scene's non-test frames. Training windows end at least one
     window length before that block begins, so no training window shares a frame with a validation window (a
-    stride-1 random split would validate on near-copies of training windows). Windows in the gap are dropped."""
-    test_fold = ws.rows.scene_test_fold[ws.scene]
-    is_test = ws.fold == test_fold
+    stride-1 random split would validate on near-copies of training windows). Windows in the gap are dropped.
+    With `test_fold=False` no window is a test window (protocols that hold out whole scenes instead)."""
     rows = ws.rows
+    is_test = ws.fold == rows.scene_test_fold[ws.scene] if test_fold else np.zeros(len(ws), bool)
     bounds = np.searchsorted(rows.scene, np.arange(len(rows.scene_names) + 1))
     cutoff = np.full(len(rows.scene_names), np.iinfo(np.int64).max, np.int64)
     for sc in np.unique(ws.scene[~is_test]):
         lo, hi = int(bounds[sc]), int(bounds[sc + 1])
-        frames = np.unique(rows.frame[lo:hi][rows.fold[lo:hi] != rows.scene_test_fold[sc]])
+        keep = rows.fold[lo:hi] != rows.scene_test_fold[sc] if test_fold else slice(None)
+        frames = np.unique(rows.frame[lo:hi][keep])
         if len(frames):
             cutoff[sc] = frames[min(int(np.floor((1.0 - val_fraction) * len(frames))), len(frames) - 1)]
     c = cutoff[ws.scene]

@@ -105,7 +105,7 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
                         vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
-                        hz: float = 15.0) -> torch.Tensor:
+                        ) -> torch.Tensor:
     """Training loss: each step t of the window predicts step t+1 from the true positions up to t (teacher forcing).
 
     NLL of positions (RRNN-Pos) or of displacements weighted by alpha = 1 above `slow_speed` m/s and `slow_weight`
@@ -125,7 +125,7 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     # form that is the position NLL up to a constant
     nll = bivariate_nll(p, (x[1:] - x[:-1]) / gi.vscale if net.incremental else x[1:])
     if net.velocity:
-        speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * hz
+        speed = torch.linalg.vector_norm(x_m[1:] - x_m[:-1], dim=-1) * batch.hz
         weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
     else:
         weight = valid.to(p.dtype)
@@ -258,3 +258,11 @@ class RRNNPos(_ResponseRNNModel):
 
     display_name = "RRNN-Pos"
     velocity = False
+
+
+@registry.register("rrnn_vel_norobot")
+class RRNNVelNoRobot(RRNNVel):
+    """Ablation: RRNN-Vel with the robot's planned-position input zeroed (zoo/rrnn_vel_norobot.toml), trained and
+    evaluated the same way, to measure what knowing the robot's plan is worth."""
+
+    display_name = "RRNN-Vel (robot input zeroed)"

@@ -1,0 +1,163 @@
+"""Any grid rate (tables, windows, models, bench), the controlled-agent choice with several vehicles, and the
+leave-one-out protocol."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from helpers_tables import synthetic_table, synthetic_tracks
+
+from trajkit.cli import main
+from trajkit.core.errors import TrajkitError
+from trajkit.eval.protocols import leave_one_out
+from trajkit.models import registry
+from trajkit.table.schema import read_table, write_table
+from trajkit.table.stages import StageSettings, build_table
+from trajkit.table.windows import WindowSpec, build_windows, split_windows
+
+
+def test_table_at_2_5_hz_keeps_its_rate(tmp_path):
+    tab = synthetic_table(grid_hz=2.5, n_agents=4, duration_s=60.0, hz=25.0)
+    assert tab.grid_hz == 2.5
+    assert np.allclose(tab.df["t"], tab.df["frame"] / 2.5)
+    back = read_table(write_table(tab, tmp_path / "a.parquet"))
+    assert back.grid_hz == 2.5 and len(back.df) == len(tab.df)
+    ws = build_windows([back], WindowSpec(8, 12))
+    assert ws.hz == 2.5 and ws.batch([0]).hz == 2.5
+    # a 20-step window at 2.5 Hz spans 8 s: consecutive frames are 0.4 s apart
+    b = ws.batch([0])
+    d = np.linalg.norm(np.diff(b.pos[0, 0].numpy(), axis=0), axis=1)
+    assert 0.8 * 0.4 < np.median(d) < 2.0 * 0.4 + 0.1
+
+
+def test_bad_rates_are_refused():
+    with pytest.raises(TrajkitError, match="hz must be"):
+        build_table(synthetic_tracks(n_agents=2, duration_s=5.0), StageSettings(hz=0.0))
+    a = synthetic_table(grid_hz=15.0, n_agents=3, duration_s=20.0)
+    b = synthetic_table(grid_hz=2.5, n_agents=3, duration_s=60.0)
+    with pytest.raises(TrajkitError, match="different grid rates"):
+        build_windows([a, b], WindowSpec(8, 4))
+
+
+def test_ctrv_speed_is_in_metres_per_second_at_any_rate():
+    """A walker at 1.3 m/s observed for 3.2 s on a 15 Hz and on a 2.5 Hz grid: CTRV (through a batch, which carries
+    the rate) puts it at the same place 4.8 s later, 6.24 m on."""
+    from trajkit.models.ctrv import CTRV
+
+    ends = []
+    for hz in (15.0, 2.5):
+        t = np.arange(0.0, 8.0 + 1e-9, 1 / hz)
+        tr = pd.DataFrame({"dataset": "d", "scene": "s", "agent_id": 1, "agent_type": "pedestrian",
+                           "controlled": False, "t": t, "x": 1.3 * t, "y": 0.0 * t})
+        ws = build_windows([build_table(tr, StageSettings(hz=hz))],
+                           WindowSpec(int(round(3.2 * hz)), int(round(4.8 * hz)), within_fold=False))
+        b = ws.batch([0])
+        assert b.hz == hz
+        ends.append(CTRV({"window": 8, "min_speed": 0.5})._mean(b)[0][0, 0, -1])
+    assert np.allclose(ends, [[1.3 * (3.2 - 1 / 15) + 6.24, 0.0], [1.3 * (3.2 - 0.4) + 6.24, 0.0]], atol=1e-3)
+
+
+def test_model_trained_at_one_rate_is_refused_at_another(tmp_path):
+    from trajkit.eval.evaluation import evaluate_model
+    from trajkit.models.ctrv import CTRV
+
+    slow = build_windows([synthetic_table(grid_hz=2.5, n_agents=3, duration_s=80.0)], WindowSpec(8, 12))
+    fast = build_windows([synthetic_table(grid_hz=15.0, n_agents=3, duration_s=20.0)], WindowSpec(8, 12))
+    s = split_windows(slow)
+    m = CTRV()
+    m.fit(s.train, s.val)
+    assert m.horizon == {"obs_len": 8, "pred_len": 12, "hz": 2.5}
+    m.save(tmp_path)
+    assert CTRV.load(tmp_path).horizon["hz"] == 2.5
+    with pytest.raises(TrajkitError, match="2.5 Hz grid; these windows are at 15 Hz"):
+        evaluate_model(m, fast, k=0)
+
+
+def _two_vehicles() -> pd.DataFrame:
+    """One pedestrian walking along y = 0 and two vehicles: one near it (y = 3), one far (y = 30), ids far < near."""
+    t = np.arange(0.0, 20.0, 1 / 15)
+    rows = [("pedestrian", False, 5, t, 1.0 * t, 0 * t), ("vehicle", True, 1000, t, 1.0 * t, 0 * t + 30.0),
+            ("vehicle", True, 2000, t, 1.0 * t, 0 * t + 3.0)]
+    return pd.concat([pd.DataFrame({"dataset": "d", "scene": "s", "agent_id": a, "agent_type": ty,
+                                    "controlled": c, "t": tt, "x": x, "y": y}) for ty, c, a, tt, x, y in rows])
+
+
+def test_the_nearest_vehicle_is_the_robot_and_the_others_are_neighbours():
+    tab = build_table(_two_vehicles(), StageSettings())
+    ws = build_windows([tab], WindowSpec(12, 8))
+    b = ws.batch(np.arange(len(ws)))
+    assert b.has_robot.all()
+    assert np.allclose(b.robot_pos[:, :, 1].numpy(), 3.0, atol=1e-4)  # the near one, though its id is higher
+    from trajkit.table.batch import TYPE_INDEX
+
+    far = b.types == TYPE_INDEX["vehicle"]
+    assert far.sum(dim=1).eq(1).all()  # the far vehicle is an agent of the window ...
+    assert not (b.target & far).any()  # ... and never a prediction target
+    assert b.target.sum(dim=1).eq(1).all()  # the pedestrian is
+
+
+def _loo_tables() -> list:
+    parts = []
+    for i, scene in enumerate(["seq_eth", "seq_hotel", "zara03"]):
+        tr = synthetic_tracks(n_agents=3, duration_s=80.0, seed=i, dataset="eth_ucy", hz=2.5)
+        tr["scene"] = scene
+        tr["x"] += 100.0 * i  # scenes far apart, so statistics tell them apart
+        parts.append(tr)
+    return [build_table(pd.concat(parts, ignore_index=True), StageSettings(hz=2.5))]
+
+
+def test_leave_one_out_holds_out_whole_scenes_and_refits_statistics():
+    ws = build_windows(_loo_tables(), WindowSpec(8, 12, within_fold=False))
+    folds = leave_one_out(ws)
+    assert [f.name for f in folds] == ["ETH", "HOTEL"]  # zara03 is train-only
+    names = np.asarray(ws.rows.scene_names)
+    for f in folds:
+        held = set(f.scenes)
+        assert set(names[f.splits.test.scene]) == held
+        assert not held & set(names[f.splits.train.scene]) and not held & set(names[f.splits.val.scene])
+        assert len(f.splits.test) == int(np.isin(names[ws.scene], list(held)).sum())  # every window of the group
+        train_xy = ws.rows.xy[np.isin(ws.rows.scene, np.unique(f.splits.train.scene))]
+        assert np.allclose(f.splits.train.mean, train_xy.mean(axis=0), atol=1e-3)
+
+
+def test_bench_leave_one_out_at_2_5_hz(tmp_path):
+    (tmp_path / "data").mkdir()
+    write_table(_loo_tables()[0], tmp_path / "data" / "eth_ucy.parquet")
+    r = CliRunner().invoke(main, ["bench", "--data", str(tmp_path / "data"), "--models", "ctrv,red", "--quick",
+                                  "--protocol", "leave-one-out", "--obs", "8", "--pred", "12",
+                                  "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    assert "Leave-one-out, 8 -> 12 steps" in r.output and "Linear (Social GAN, published) | 1.33 / 2.94" in r.output
+    rep = json.loads((tmp_path / "b" / "table1.json").read_text())
+    assert rep["grid_hz"] == 2.5 and rep["protocol"] == "leave-one-out"
+    assert {r_["dataset"] for r_ in rep["results"]} == {"ETH", "HOTEL"}
+    assert rep["folds"] == {"ETH": ["seq_eth"], "HOTEL": ["seq_hotel"]}
+    # a horizon outside the paper's needs --obs; a protocol without groups is an error
+    r = CliRunner().invoke(main, ["bench", "--data", str(tmp_path / "data"), "--models", "ctrv", "--pred", "5",
+                                  "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "not one of the paper's" in r.output
+
+
+def test_ablation_variant_is_rrnn_vel_with_the_robot_zeroed():
+    base = registry.load_config("rrnn_vel")
+    var = registry.load_config("rrnn_vel_norobot")
+    assert var["model"] == {**base["model"], "zero_robot": True}
+    assert var["train"] == base["train"] and var["quick"] == base["quick"]
+
+
+def test_crowded_batches_train_in_passes(tmp_path):
+    """A batch over the edge budget is split into passes: training runs and its loss matches one pass's closely."""
+    from trajkit.models.training import TrainConfig
+
+    ws = build_windows([synthetic_table(n_agents=12, duration_s=20.0)], WindowSpec(12, 8))
+    s = split_windows(ws)
+    losses = []
+    for max_edges in (10**9, 200):
+        m = registry.get("red")()
+        h = m.fit(s.train.limit(32), s.val.limit(16), TrainConfig(epochs=1, batch_size=16, max_edges=max_edges))
+        losses.append(h[0]["train_loss"])
+    assert np.isfinite(losses).all() and abs(losses[0] - losses[1]) < 0.05 * abs(losses[0]) + 0.05
