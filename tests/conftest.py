@@ -51,6 +51,12 @@ def citr_root(shared_data: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
+def eth_ucy_root(shared_data: Path) -> Path:
+    """The shared ETH/UCY folder."""
+    return _part(shared_data, "eth_ucy", "ucy")
+
+
+@pytest.fixture(scope="session")
 def sdd_root(shared_data: Path) -> Path:
     """The shared SDD folder (holding H_SDD.txt); skips when absent."""
     p = shared_data / "sdd"

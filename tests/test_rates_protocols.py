@@ -161,3 +161,29 @@ def test_crowded_batches_train_in_passes(tmp_path):
         h = m.fit(s.train.limit(32), s.val.limit(16), TrainConfig(epochs=1, batch_size=16, max_edges=max_edges))
         losses.append(h[0]["train_loss"])
     assert np.isfinite(losses).all() and abs(losses[0] - losses[1]) < 0.05 * abs(losses[0]) + 0.05
+
+
+def test_folds_by_scene_keep_short_clips_whole():
+    """Ten clips of 6 s: cut by time, no clip holds a 52-step window in one fold; dealt as whole scenes, every
+    window lies in one clip, test and validation are whole clips (folds 4 and 3), and no clip is in two splits."""
+    parts = []
+    for i in range(10):
+        tr = synthetic_tracks(n_agents=3, duration_s=6.0, seed=i)
+        tr["scene"] = f"clip{i:02d}"
+        parts.append(tr)
+    tracks = pd.concat(parts, ignore_index=True)
+    with pytest.raises(TrajkitError, match="no windows"):
+        build_windows([build_table(tracks, StageSettings())], WindowSpec(32, 20))
+    tab = build_table(tracks, StageSettings(folds="scenes"))
+    assert tab.meta["folds"] == "scenes"
+    assert tab.df.groupby("scene", observed=True)["fold"].nunique().eq(1).all()
+    assert tab.df.groupby("scene", observed=True)["fold"].first().tolist() == [i % 5 for i in range(10)]
+    s = split_windows(build_windows([tab], WindowSpec(32, 20)))
+    names = np.asarray(s.train.rows.scene_names)
+    test, val, train = (set(names[x.scene]) for x in (s.test, s.val, s.train))
+    assert test == {"clip04", "clip09"} and val == {"clip03", "clip08"}
+    assert train and not (train & val) and not (train & test)
+    with pytest.raises(TrajkitError, match="at least 5 scenes"):
+        build_table(parts[0], StageSettings(folds="scenes"))
+    with pytest.raises(TrajkitError, match="folds must be one of"):
+        build_table(parts[0], StageSettings(folds="random"))

@@ -101,13 +101,13 @@ def reference_rollout(model, batch: Batch, teacher: bool = False) -> dict[tuple[
                 new_e[i, "t"] = _lstm(emb, h_e.get((i, "t"), zero_e), c_e.get((i, "t"), zero_e),
                                       p_edge.w_ih[g], p_edge.w_hh[g], p_edge.bias[g])
                 targets = [j for j in active if j != i]
-                if robot_present(t):
+                if robot_present(t) and not zero_robot:  # the ablation has no edge to the robot
                     targets.append("robot")
                 for j in targets:
                     if not close(i, j, t):
                         continue
                     if j == "robot":
-                        off = (r_x - x[i, t]) * (0.0 if zero_robot else 1.0)
+                        off = r_x - x[i, t]
                         g = ki * (k + 1) + k
                     else:
                         off = x[j, t] - x[i, t]

@@ -2,14 +2,16 @@
 
 Three sources, as the SDD pipeline needs: a landmark-distance table in the `H_SDD.txt` format (two measured
 distances per video give metres per pixel), a CSV of pixel<->world landmark correspondences fitted with
-cv2.findHomography (RANSAC), or a 3x3 matrix file. World frame: x right, y up, metres; image v grows downwards,
-so scale-only transforms flip the sign of y.
+cv2.findHomography (RANSAC), or a 3x3 matrix (a file, or written in the spec as `matrix = [[...], ...]`, as the
+ETH/UCY spec does). A spec may attach a `provenance` table (how the matrix was obtained), recorded with it in the
+table metadata. World frame: x right, y up, metres; image v grows downwards, so scale-only transforms flip the
+sign of y.
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -216,6 +218,17 @@ def from_matrix_file(path: str | Path) -> PixelToWorld:
     return PixelToWorld(m, method="matrix", source=str(path))
 
 
+def from_matrix(matrix: list[list[float]], source: str) -> PixelToWorld:
+    """A 3x3 pixel->world matrix given in a spec (`source` names where)."""
+    try:
+        m = np.array(matrix, dtype=np.float64)
+    except ValueError:
+        raise TrajkitError(f"{source}: expected a 3x3 matrix (three rows of three numbers)") from None
+    if m.shape != (3, 3):
+        raise TrajkitError(f"{source}: expected a 3x3 matrix, got shape {m.shape}")
+    return PixelToWorld(m, method="matrix", source=source)
+
+
 def read_scale_yaml(path: str | Path) -> dict[str, dict[str, float]]:
     """Parse an `estimated_scales.yaml` fallback ({scene: {videoN: {scale, certainty}}}) into {"hyang_7": {...}}."""
     import yaml
@@ -243,7 +256,8 @@ TRANSFORM_METHODS = ("landmarks", "correspondences", "matrix")
 
 class TransformMethod(BaseModel):
     """How one video's pixel -> world transform is found: measured landmark distances (with an optional estimated
-    fallback), a correspondence CSV (RANSAC homography), or a 3x3 matrix file."""
+    fallback), a correspondence CSV (RANSAC homography), or a 3x3 matrix (a file `path`, or `matrix` itself).
+    `provenance` (free-form: how the matrix was obtained) is recorded with the transform."""
 
     model_config = STRICT
 
@@ -251,13 +265,19 @@ class TransformMethod(BaseModel):
     landmarks: str = "H_SDD.txt"
     fallback: str | None = None
     path: str | None = None
+    matrix: list[list[float]] | None = None
+    provenance: dict[str, Any] | None = None
     max_reproj_error_m: float = 0.25
     ransac_threshold_m: float = 0.2
 
     @model_validator(mode="after")
     def _needs_path(self) -> TransformMethod:
-        if self.method in ("correspondences", "matrix") and not self.path:
-            raise ValueError(f"method = {self.method!r} needs 'path' (the {self.method} file)")
+        if self.matrix is not None and self.method != "matrix":
+            raise ValueError(f"'matrix' is for method = 'matrix', not {self.method!r}")
+        if self.method == "matrix" and (self.path is None) == (self.matrix is None):
+            raise ValueError("method = 'matrix' needs 'path' (a matrix file) or 'matrix' (the 3x3 matrix), not both")
+        if self.method == "correspondences" and not self.path:
+            raise ValueError("method = 'correspondences' needs 'path' (the correspondences file)")
         return self
 
 
@@ -270,6 +290,8 @@ class TransformOverride(BaseModel):
     landmarks: str | None = None
     fallback: str | None = None
     path: str | None = None
+    matrix: list[list[float]] | None = None
+    provenance: dict[str, Any] | None = None
     max_reproj_error_m: float | None = None
     ransac_threshold_m: float | None = None
 
@@ -309,12 +331,19 @@ class TransformResolver:
         if over is None:
             return self.spec
         base = self.spec.model_dump(exclude={"overrides"})
-        merged = {**base, **over.model_dump(exclude_none=True)}
+        given = over.model_dump(exclude_none=True)
+        if "path" in given or "matrix" in given:  # a per-video matrix or file replaces the default one
+            base.pop("matrix"), base.pop("path"), base.pop("provenance")
+        merged = {**base, **given}
         return parse(TransformMethod, merged, self.source, f"transform.overrides.{video}")
 
     def get(self, video: str) -> PixelToWorld:
         """The transform for `video`; a video with no landmarks is an error unless the spec names a fallback."""
         m = self.method(video)
+        t = self._get(video, m)
+        return replace(t, details={**t.details, "provenance": m.provenance}) if m.provenance is not None else t
+
+    def _get(self, video: str, m: TransformMethod) -> PixelToWorld:
         if m.method == "landmarks":
             if m.landmarks not in self._landmarks:
                 self._landmarks[m.landmarks] = read_landmark_table(self._resolve_path(m.landmarks))
@@ -327,6 +356,11 @@ class TransformResolver:
                 f"no measured landmarks for video {video} in {m.landmarks} "
                 "(name a fallback in the spec's [transform] to use an estimate instead)"
             )
+        if m.matrix is not None:
+            over = self.spec.overrides.get(video)
+            table = f"transform.overrides.{video}" if over is not None and over.matrix is not None else "transform"
+            t = from_matrix(m.matrix, f"{self.source}: [{table}] matrix")  # an error names the spec file
+            return replace(t, source=f"the spec's [{table}] matrix")  # the record is the same from any install
         assert m.path is not None  # checked by TransformMethod
         if m.method == "correspondences":
             return from_correspondences(self._resolve_path(m.path), max_reproj_error_m=m.max_reproj_error_m,

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
 import torch
 
 from trajkit.core.errors import TrajkitError
@@ -32,6 +33,33 @@ def target_rule(n_observed: Any, present_last: Any, obs_len: int) -> Any:
     """The one target rule, on numpy arrays or tensors alike: present at the last observed step and in at least
     `min_target_steps(obs_len)` of the observed steps (`n_observed`: count of observed steps present)."""
     return (n_observed >= min_target_steps(obs_len)) & present_last
+
+
+def choose_controlled(wid: np.ndarray, step: np.ndarray, agent: np.ndarray, ctrl: np.ndarray, xy: np.ndarray,
+                       b: int, obs: int) -> np.ndarray:
+    """[b] agent code of each window's controlled agent (the robot input; -1 where none): of the controlled agents
+    present at the last observed step, the one nearest to any other agent present there (ties: the lowest code);
+    in a window with none there, the lowest code present at any step. Decided by the past alone."""
+    chosen = np.full(b, np.iinfo(np.int64).max)
+    np.minimum.at(chosen, wid[ctrl], agent[ctrl])
+    last = step == obs - 1
+    cand, ppl = np.flatnonzero(ctrl & last), np.flatnonzero(~ctrl & last)
+    if len(cand):
+        # pairs (candidate, person) of the same window: candidates and people sorted by window
+        cand = cand[np.argsort(wid[cand], kind="stable")]
+        ppl = ppl[np.argsort(wid[ppl], kind="stable")]
+        p_start = np.searchsorted(wid[ppl], wid[cand], "left")
+        n_p = np.searchsorted(wid[ppl], wid[cand], "right") - p_start
+        dist = np.full(len(cand), np.inf)
+        if n_p.sum():
+            ci = np.repeat(np.arange(len(cand)), n_p)
+            pj = ppl[np.arange(int(n_p.sum())) - np.repeat(np.cumsum(n_p) - n_p, n_p) + np.repeat(p_start, n_p)]
+            d = np.hypot(*(xy[cand[ci]] - xy[pj]).T)
+            np.minimum.at(dist, ci, d)
+        order = np.lexsort((agent[cand], dist, wid[cand]))
+        first = order[np.r_[True, wid[cand][order][1:] != wid[cand][order][:-1]]]
+        chosen[wid[cand[first]]] = agent[cand[first]]
+    return np.where(chosen == np.iinfo(np.int64).max, -1, chosen)
 
 
 @dataclass

@@ -22,6 +22,11 @@ TRACK_COLUMNS = ("dataset", "scene", "agent_id", "agent_type", "controlled", "t"
 """Columns of world-frame tracks handed to the shared stages (t in seconds, x/y in metres, any rate)."""
 
 
+FOLD_MODES = ("time", "scenes")
+"""How rows are cut into folds: by time within each scene (long recordings: SDD, the herd), or whole scenes (many
+short clips: DUT, CITR; a clip of ten seconds cut in fifths holds no window of the longer horizons)."""
+
+
 @dataclass
 class StageSettings:
     """Settings of the shared stages, as read from a pipeline spec."""
@@ -33,6 +38,7 @@ class StageSettings:
     exclude_types: tuple[str, ...] = ()
     n_folds: int = N_FOLDS
     test_fold: int = N_FOLDS - 1
+    folds: str = "time"  # "time": contiguous fifths of each scene; "scenes": whole scenes, round robin by name
 
     def check(self) -> None:
         """Refuse settings that cannot give a valid table."""
@@ -44,6 +50,8 @@ class StageSettings:
             raise TrajkitError(f"the canonical table has {N_FOLDS} folds; got n_folds = {self.n_folds}")
         if not 0 <= self.test_fold < self.n_folds:
             raise TrajkitError(f"test_fold must be in 0..{self.n_folds - 1}, got {self.test_fold}")
+        if self.folds not in FOLD_MODES:
+            raise TrajkitError(f"folds must be one of {', '.join(FOLD_MODES)}, got {self.folds!r}")
         bad = [t for t in self.exclude_types if t not in AGENT_TYPES]
         if bad:
             raise TrajkitError(f"exclude_types names unknown type(s) {bad}; known: {', '.join(AGENT_TYPES)}")
@@ -146,11 +154,20 @@ def build_table(
     g_scene, g_agent, g_type, g_ctrl, frame, vals = (
         g_scene[order], g_agent[order], g_type[order], g_ctrl[order], frame[order], vals[order])
 
-    # Folds: contiguous fifths of each scene's frame span (rows of a scene are contiguous now).
-    starts = np.flatnonzero(np.r_[True, g_scene[1:] != g_scene[:-1]])
-    fmin = np.repeat(frame[starts], np.diff(np.r_[starts, len(frame)]))
-    fmax = np.repeat(np.maximum.reduceat(frame, starts), np.diff(np.r_[starts, len(frame)]))
-    fold = np.clip(((frame - fmin) * settings.n_folds) // (fmax - fmin + 1), 0, settings.n_folds - 1).astype(np.int8)
+    # Folds: contiguous fifths of each scene's frame span (rows of a scene are contiguous now), or whole scenes
+    # dealt round robin in name order.
+    if settings.folds == "scenes":
+        present = np.unique(g_scene)
+        if len(present) < settings.n_folds:
+            raise TrajkitError(f"folds = \"scenes\" needs at least {settings.n_folds} scenes, got {len(present)}")
+        rank = np.searchsorted(present, g_scene)
+        fold = (rank % settings.n_folds).astype(np.int8)
+    else:
+        starts = np.flatnonzero(np.r_[True, g_scene[1:] != g_scene[:-1]])
+        fmin = np.repeat(frame[starts], np.diff(np.r_[starts, len(frame)]))
+        fmax = np.repeat(np.maximum.reduceat(frame, starts), np.diff(np.r_[starts, len(frame)]))
+        fold = np.clip(((frame - fmin) * settings.n_folds) // (fmax - fmin + 1), 0,
+                       settings.n_folds - 1).astype(np.int8)
 
     train = fold != settings.test_fold
     if not train.any():
@@ -186,6 +203,8 @@ def build_table(
     }
     meta["grid_hz"] = settings.hz
     meta["n_folds"] = settings.n_folds
+    if settings.folds != "time":  # tables cut by time (all before this setting) do not record it: same bytes
+        meta["folds"] = settings.folds
     dropped = dict(meta.get("dropped", {}))
     dropped["rows_in_frames_with_excluded_types"] = dropped_rows
     dropped["frames_with_excluded_types"] = dropped_frames

@@ -25,8 +25,8 @@ import pandas as pd
 import torch
 
 from trajkit.core.errors import TrajkitError
-from trajkit.table.batch import TARGET_MIN_OBS_FRACTION, Batch, target_rule
-from trajkit.table.schema import AGENT_TYPES, GRID_HZ, TrackTable, read_tables
+from trajkit.table.batch import TARGET_MIN_OBS_FRACTION, Batch, choose_controlled, target_rule
+from trajkit.table.schema import AGENT_TYPES, GRID_HZ, N_FOLDS, TrackTable, read_tables
 
 HORIZONS: dict[int, int] = {8: 12, 12: 20, 20: 32}
 """The paper's horizon pairs, pred_len -> obs_len (at 15 Hz: 0.53/0.8/1.33 s predicted from 0.8/1.33/2.13 s
@@ -81,6 +81,7 @@ class _Rows:
     scene_dataset: list[str]
     scene_test_fold: np.ndarray  # int per scene code
     hz: float = GRID_HZ  # the grid rate of every table
+    scene_folds_by_scene: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # per scene code
 
     @property
     def n_agent_codes(self) -> int:
@@ -187,7 +188,7 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
     robot_mask = np.zeros((b, t_len), bool)
     robot_row = np.zeros(len(ridx), bool)
     if ctrl.any():
-        chosen = _choose_controlled(wid, step, rows.agent[ridx], ctrl, rows.xy[ridx], b, obs)
+        chosen = choose_controlled(wid, step, rows.agent[ridx], ctrl, rows.xy[ridx], b, obs)
         robot_row = ctrl & (rows.agent[ridx] == chosen[wid])
         robot_pos[wid[robot_row], step[robot_row]] = rows.xy[ridx[robot_row]]
         robot_mask[wid[robot_row], step[robot_row]] = True
@@ -238,33 +239,6 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
     )
 
 
-def _choose_controlled(wid: np.ndarray, step: np.ndarray, agent: np.ndarray, ctrl: np.ndarray, xy: np.ndarray,
-                       b: int, obs: int) -> np.ndarray:
-    """[b] agent code of each window's controlled agent (the robot input; -1 where none): of the controlled agents
-    present at the last observed step, the one nearest to any other agent present there (ties: the lowest code);
-    in a window with none there, the lowest code present at any step. Decided by the past alone."""
-    chosen = np.full(b, np.iinfo(np.int64).max)
-    np.minimum.at(chosen, wid[ctrl], agent[ctrl])
-    last = step == obs - 1
-    cand, ppl = np.flatnonzero(ctrl & last), np.flatnonzero(~ctrl & last)
-    if len(cand):
-        # pairs (candidate, person) of the same window: candidates and people sorted by window
-        cand = cand[np.argsort(wid[cand], kind="stable")]
-        ppl = ppl[np.argsort(wid[ppl], kind="stable")]
-        p_start = np.searchsorted(wid[ppl], wid[cand], "left")
-        n_p = np.searchsorted(wid[ppl], wid[cand], "right") - p_start
-        dist = np.full(len(cand), np.inf)
-        if n_p.sum():
-            ci = np.repeat(np.arange(len(cand)), n_p)
-            pj = ppl[np.arange(int(n_p.sum())) - np.repeat(np.cumsum(n_p) - n_p, n_p) + np.repeat(p_start, n_p)]
-            d = np.hypot(*(xy[cand[ci]] - xy[pj]).T)
-            np.minimum.at(dist, ci, d)
-        order = np.lexsort((agent[cand], dist, wid[cand]))
-        first = order[np.r_[True, wid[cand][order][1:] != wid[cand][order][:-1]]]
-        chosen[wid[cand[first]]] = agent[cand[first]]
-    return np.where(chosen == np.iinfo(np.int64).max, -1, chosen)
-
-
 def _flatten(tables: Sequence[TrackTable]) -> _Rows:
     """Concatenate the tables' rows into flat arrays with global scene and agent codes."""
     parts: dict[str, list[np.ndarray]] = {
@@ -273,6 +247,7 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
     names: list[str] = []
     datasets: list[str] = []
     test_folds: list[int] = []
+    by_scene: list[bool] = []
     rates = sorted({t.grid_hz for t in tables})
     if len(rates) > 1:
         raise TrajkitError(f"tables on different grid rates ({', '.join(f'{r:g} Hz' for r in rates)}) cannot be "
@@ -289,6 +264,7 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
             names.append(str(snames[u % max(len(snames), 1)]))
             datasets.append(str(dnames[u // max(len(snames), 1)]))
             test_folds.append(test_fold)
+            by_scene.append(table.meta.get("folds") == "scenes")
         scene = codes.astype(np.int32) + (len(names) - len(uniq))
         frame = df["frame"].to_numpy(np.int64)
         aid = df["agent_id"].to_numpy(np.int64)
@@ -318,6 +294,7 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
         scene_dataset=datasets,
         scene_test_fold=np.asarray(test_folds, dtype=np.int64),
         hz=rates[0] if rates else GRID_HZ,
+        scene_folds_by_scene=np.asarray(by_scene, dtype=bool),
     )
 
 
@@ -471,12 +448,20 @@ def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION, test_fold: 
     windows that start in the last `val_fraction` of the scene's non-test frames. Training windows end at least one
     window length before that block begins, so no training window shares a frame with a validation window (a
     stride-1 random split would validate on near-copies of training windows). Windows in the gap are dropped.
-    With `test_fold=False` no window is a test window (protocols that hold out whole scenes instead)."""
+    With `test_fold=False` no window is a test window (protocols that hold out whole scenes instead). In a table
+    whose folds are whole scenes (`[stages] folds = "scenes"`), validation is the fold before the test fold."""
     rows = ws.rows
     is_test = ws.fold == rows.scene_test_fold[ws.scene] if test_fold else np.zeros(len(ws), bool)
+    by_scene = rows.scene_folds_by_scene[ws.scene] if len(rows.scene_folds_by_scene) else np.zeros(len(ws), bool)
+    if test_fold and by_scene.any():
+        val_fold = (rows.scene_test_fold[ws.scene] - 1) % N_FOLDS
+        is_val_s = by_scene & ~is_test & (ws.fold == val_fold)
+        is_train_s = by_scene & ~is_test & ~is_val_s
+    else:
+        is_val_s = is_train_s = np.zeros(len(ws), bool)
     bounds = np.searchsorted(rows.scene, np.arange(len(rows.scene_names) + 1))
     cutoff = np.full(len(rows.scene_names), np.iinfo(np.int64).max, np.int64)
-    for sc in np.unique(ws.scene[~is_test]):
+    for sc in np.unique(ws.scene[~is_test & ~by_scene]):
         lo, hi = int(bounds[sc]), int(bounds[sc + 1])
         keep = rows.fold[lo:hi] != rows.scene_test_fold[sc] if test_fold else slice(None)
         frames = np.unique(rows.frame[lo:hi][keep])
@@ -484,8 +469,8 @@ def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION, test_fold: 
             cutoff[sc] = frames[min(int(np.floor((1.0 - val_fraction) * len(frames))), len(frames) - 1)]
     c = cutoff[ws.scene]
     end = ws.start_frame + ws.spec.total - 1
-    is_val = ~is_test & (ws.start_frame >= c)
-    is_train = ~is_test & (end < c - ws.spec.total)
+    is_val = (~is_test & ~by_scene & (ws.start_frame >= c)) | is_val_s
+    is_train = (~is_test & ~by_scene & (end < c - ws.spec.total)) | is_train_s
     gap = int((~is_test & ~is_val & ~is_train).sum())
     return Splits(train=ws.subset(np.flatnonzero(is_train)), val=ws.subset(np.flatnonzero(is_val)),
                   test=ws.subset(np.flatnonzero(is_test)), gap=gap)

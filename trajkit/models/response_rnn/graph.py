@@ -182,6 +182,8 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     vscale [2]: the velocity unit (per-step displacement scale) in standardised units; default 1."""
     b, n, t0, _ = pos_m.shape
     m = n + 1
+    if zero_robot:  # the ablation: no edge to the robot at all, so neither its plan nor its presence is seen
+        robot_next_mask = torch.zeros_like(robot_next_mask)
     slots_m = torch.cat([pos_m, robot_next_m[:, None]], dim=1)  # [B, N+1, T0, 2]
     act3 = torch.cat([mask, robot_next_mask[:, None]], dim=1)  # [B, N+1, T0]
     pair_ok = None
@@ -200,7 +202,7 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
         act &= (d_e <= radius) | ~plan.spatial
     prev_act = torch.cat([torch.zeros_like(act_s[:1]), act_s[:-1]], dim=0)
     disp_ok = act_s[:, plan.slot_a] & prev_act[:, plan.slot_a] & ~plan.spatial & plan.bank.real
-    keep = plan.spatial & ~(plan.to_robot & zero_robot)
+    keep = plan.spatial
     in_keep = (keep | disp_ok).to(pos.dtype)
     vscale = torch.ones(2, dtype=pos.dtype, device=pos.device) if vscale is None else vscale.to(pos)
     in_scale = torch.where(plan.spatial[:, None], torch.ones_like(vscale), 1.0 / vscale)

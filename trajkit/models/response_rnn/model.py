@@ -166,7 +166,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "radius": 0.0,  # spatial edges only between agents closer than this (metres); 0 = every pair
         "types": [],  # node types (schema names); [] = the types of the training windows
         "fallback_type": "",  # type used for unseen types; "" = the most frequent training type
-        "zero_robot": False,  # ablation: the robot's planned-position input is zeroed (edges to it get 0 offsets)
+        "zero_robot": False,  # ablation: no edge to the robot, so neither its plan nor its presence is seen
         "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
         "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
         "residual": True,  # RRNN-Pos: the mean is the current position + the output (False: absolute positions)
@@ -262,7 +262,10 @@ class RRNNPos(_ResponseRNNModel):
 
 @registry.register("rrnn_vel_norobot")
 class RRNNVelNoRobot(RRNNVel):
-    """Ablation: RRNN-Vel with the robot's planned-position input zeroed (zoo/rrnn_vel_norobot.toml), trained and
-    evaluated the same way, to measure what knowing the robot's plan is worth."""
+    """Ablation: RRNN-Vel with the robot's input removed (zero_robot: no edge to the controlled agent, so neither its
+    plan nor its presence is seen; zoo/rrnn_vel_norobot.toml), trained and evaluated the same way, to measure what
+    knowing the robot's plan is worth."""
 
     display_name = "RRNN-Vel (robot input zeroed)"
+    reads_robot_plan = False  # it has no edge to the robot: a planned path cannot change its output
+    default_config: ClassVar[dict[str, Any]] = {**RRNNVel.default_config, "zero_robot": True}
