@@ -52,6 +52,7 @@ class BenchConfig:
     max_train_windows: int | None = None
     obs: int | None = None  # observed steps; None: the paper's pairing of each horizon (HORIZONS)
     protocol: str = "folds"  # one of protocols.PROTOCOLS
+    max_test_windows: int | None = None  # a seeded draw of at most this many test windows (per fold and horizon)
 
     def window_spec(self, pred: int) -> WindowSpec:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
@@ -178,7 +179,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
         data_hash, hz = ws.data_hash, ws.hz
         for fold in protocols.make_folds(ws, cfg.protocol):
             folds_used[fold.name or "test fold"] = fold.scenes
-            test = fold.splits.test.limit(QUICK_TEST_WINDOWS if cfg.quick else None, seed=cfg.seed)
+            caps = [c for c in (QUICK_TEST_WINDOWS if cfg.quick else None, cfg.max_test_windows) if c]
+            test = fold.splits.test.limit(min(caps) if caps else None, seed=cfg.seed)
             if len(test) == 0:
                 raise TrajkitError(f"{cfg.data}: no test windows for horizon {h}"
                                    + (f" in {fold.name}" if fold.name else ""))
@@ -198,7 +200,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     table = table1(overall, cfg.models, cfg.horizons)
     report = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
               "folds": folds_used, "quick": cfg.quick, "epochs": cfg.epochs,
-              "max_train_windows": cfg.max_train_windows, "models": cfg.models, "obs": cfg.obs,
+              "max_train_windows": cfg.max_train_windows, "max_test_windows": cfg.max_test_windows, "k": cfg.k,
+              "models": cfg.models, "obs": cfg.obs,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table)
     close = close_markdown(results, cfg.models, cfg.horizons)
