@@ -65,6 +65,13 @@ citr-parquet: setup
 	@test -n "$(CITR_ROOT)" || { echo "set CITR_ROOT=/path/to/citr (the folder holding trajectories_filtered/)"; exit 2; }
 	$(BIN)/trajkit run citr --root $(CITR_ROOT) --out $(OUT)/citr
 
+# --- ETH/UCY (the standard pedestrian benchmark, 2.5 Hz) ---
+.PHONY: eth-ucy-parquet
+ETH_UCY_ROOT ?= $(if $(TRAJKIT_DATA),$(TRAJKIT_DATA)/eth_ucy,)
+eth-ucy-parquet: setup
+	@test -n "$(ETH_UCY_ROOT)" || { echo "set ETH_UCY_ROOT=/path/to/eth_ucy (the folder holding eth/ and ucy/)"; exit 2; }
+	$(BIN)/trajkit run eth_ucy --root $(ETH_UCY_ROOT) --out $(OUT)/eth_ucy
+
 # --- model zoo ---
 .PHONY: bench-zoo
 bench-zoo: setup

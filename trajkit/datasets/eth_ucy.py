@@ -1,0 +1,374 @@
+"""ETH (BIWI walking pedestrians, Pellegrini et al., ICCV 2009) and UCY (crowds-by-example, Lerner et al., 2007):
+pedestrians only, none controlled, in the world frame of the standard ETH/UCY trajectory benchmark.
+
+Scenes are the folders `<root>/eth/<scene>/` and `<root>/ucy/<scene>/` (`seq_eth`, `seq_hotel`, `zara02`, ...,
+and any other a user has: zara01, students03, ...); a name must be unique across the two. A scene folder is read
+from ONE file, chosen in this order:
+
+1. `annotation.vsp` (UCY splines, trajkit.datasets.ucy_vsp): pixels with (0, 0) at the frame centre, 25 fps video
+   frames, densified to every video frame (people move linearly between control points), then pixels -> world
+   metres through the spec's `[transform]` (the shared trajkit.datasets.geometry code; the spec's matrices are
+   fitted to the benchmark's own files by bench/fit_ucy_transform.py). t = frame / video_fps.
+2. `obsmat.txt` (ETH): `frame id pos_x pos_z pos_y v_x v_z v_y`, world metres; x = pos_x, y = pos_y.
+3. else the one other `.txt` of the folder (not `H.txt`, `info.txt`, `readme.txt`), in the benchmark's world
+   format `frame id x y` (tab or space separated, metres), e.g. `students001.txt`.
+
+The raw annotation comes first: where a folder holds both (zara03: `annotation.vsp` and `crowds_zara03.txt`), the
+`.txt` is the benchmark's 2.5 Hz resampling of it (cut into 8 s pieces with new ids) and is not read.
+
+Time of the annotation files (2. and 3.): they hold one annotation every `annotation_period_s` (0.4 s, ETH's
+info.txt) of each person, on every `frame_step`-th video frame: 6 in seq_eth, 10 in seq_hotel and in the UCY
+`.txt` files. The step is derived from the data (the gcd of the differences between a person's consecutive
+frames, which must also be the most common one) unless the spec gives it per scene (then checked: every person's
+frame differences a multiple of it). The video clock is t = frame / fps with fps = step / period; each annotation
+is put on its nearest 0.4 s slot: t = floor((frame + step // 2) / step) * period, so every annotation lies on the
+2.5 Hz grid and the table's rows are the annotations themselves. This moves a whole run of annotations by the
+same amount, under half a step: the runs do not start on the same frame modulo the step (seq_hotel's are on
+frames 1, 11, 21, ...: 0.04 s earlier; seq_eth changes phase at some of its gaps, where nobody is annotated, so
+that a person's own timing is never changed). The step, the phases and the largest shift are in the metadata.
+
+Bad input: every malformed line is a BadLineError naming the file and line (there is no skip option: a broken
+spline structure cannot be skipped safely); duplicate (id, frame) rows name both lines.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, Field
+
+from trajkit.core.config import STRICT
+from trajkit.core.errors import BadLineError, TrajkitError
+from trajkit.core.progress import progress
+from trajkit.datasets import ucy_vsp
+from trajkit.datasets.geometry import PixelToWorld, TransformResolver, TransformSpec
+from trajkit.datasets.registry import DatasetReader, ReadResult, SourceFile, read_bytes, register_reader
+from trajkit.table.schema import AGENT_TYPES
+
+GROUPS = ("eth", "ucy")
+"""The folders under the root whose sub-folders are scenes."""
+NOT_TRACKS = {"h.txt", "info.txt", "readme.txt", "obsmat.txt"}
+"""`.txt` files of a scene folder that are not world-coordinate tracks (case-insensitive)."""
+OBSMAT = ("frame", "id", "pos_x", "pos_z", "pos_y", "v_x", "v_z", "v_y")
+WORLD_TXT = ("frame", "id", "x", "y")
+
+
+class SceneSettings(BaseModel):
+    """`[reader.scenes.<scene>]`: what one scene needs beyond the defaults."""
+
+    model_config = STRICT
+
+    frame_step: int | None = Field(default=None, gt=0)
+    """Video frames between two annotations (obsmat / world .txt); derived from the data when unset."""
+    annotation_period_s: float | None = Field(default=None, gt=0)
+    video_fps: float | None = Field(default=None, gt=0)
+
+
+class EthUcyReaderSettings(BaseModel):
+    """The [reader] table of an ETH/UCY spec."""
+
+    model_config = STRICT
+
+    annotation_period_s: float = Field(default=0.4, gt=0)
+    """Seconds between two annotations of an obsmat or world .txt file."""
+    video_fps: float = Field(default=25.0, gt=0)
+    """Rate of the video frames a vsp file counts."""
+    scenes: dict[str, SceneSettings] = {}
+
+    def of(self, scene: str) -> tuple[SceneSettings, float, float]:
+        """The scene's own settings, its annotation period and its video rate."""
+        s = self.scenes.get(scene, SceneSettings())
+        return s, s.annotation_period_s or self.annotation_period_s, s.video_fps or self.video_fps
+
+
+# --- whitespace-separated numeric files (obsmat.txt, the benchmark's .txt) ---------------------------------------
+
+
+def _scan(raw: bytes, path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Line-by-line parse naming the first bad line: values [n, k] and each row's line number. Blank lines are
+    skipped; `frame` and `id` must be integers >= 0."""
+    vals, lines = [], []
+    for lineno, line in enumerate(raw.decode("utf-8", errors="replace").splitlines(), start=1):
+        tok = line.split()
+        if not tok:
+            continue
+        if len(tok) != len(names):
+            raise BadLineError(path, lineno, f"expected {len(names)} fields ({' '.join(names)}), got {len(tok)}")
+        row = []
+        for name, s in zip(names, tok, strict=True):
+            try:
+                f = float(s)
+            except ValueError:
+                raise BadLineError(path, lineno, f"non-numeric {name} {s!r}") from None
+            if not np.isfinite(f):
+                raise BadLineError(path, lineno, f"non-finite {name} {s!r}")
+            if name in ("frame", "id") and (f != int(f) or not 0 <= f < 2**31):
+                raise BadLineError(path, lineno, f"{name} {s!r} is not an integer in 0 .. 2^31-1")
+            row.append(f)
+        vals.append(row)
+        lines.append(lineno)
+    if not vals:
+        raise TrajkitError(f"{path}: empty file (expected lines of {' '.join(names)})")
+    return np.asarray(vals, np.float64).reshape(-1, len(names)), np.asarray(lines, np.int64)
+
+
+def read_numeric(raw: bytes, path: str, names: tuple[str, ...]) -> np.ndarray:
+    """A whitespace-separated numeric file with the columns `names`: one pandas C parse when clean, else the line
+    scan (which names the line at fault)."""
+    first = re.match(rb"\s*([^\r\n]*)", raw)
+    if first is not None and len(first.group(1).split()) == len(names):
+        try:
+            a = pd.read_csv(io.BytesIO(raw), sep=r"\s+", header=None, names=range(len(names) + 1), index_col=False,
+                            dtype=np.float64, engine="c").to_numpy()
+        except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+            a = None
+        if a is not None and len(a) and np.isnan(a[:, -1]).all():
+            a = a[:, :-1]
+            ints = a[:, [names.index("frame"), names.index("id")]]
+            if np.isfinite(a).all() and (ints == np.round(ints)).all() and (ints >= 0).all() and (ints < 2**31).all():
+                return a
+    return _scan(raw, path, names)[0]
+
+
+# --- the scenes --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Scene:
+    """One scene read: world-frame samples (any order), the provenance of its file, its counts and clock."""
+
+    agent_id: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    source: dict[str, Any]
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _clock(frame: np.ndarray, ids: np.ndarray, order: np.ndarray, given: int | None, period: float, lines: Any,
+           path: str, scene: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """t of each annotation (see the module docstring) and the clock's record. `order` sorts the rows by (id,
+    frame); `lines()` gives the rows' line numbers (computed only for an error)."""
+    fo, io_ = frame[order], ids[order]
+    same = io_[1:] == io_[:-1]
+    d = (fo[1:] - fo[:-1])[same]  # each person's frame differences
+    at, before = order[1:][same], order[:-1][same]  # the rows of the later and earlier frame of each difference
+
+    def off_grid(step: int, why: str) -> BadLineError:
+        j = int(np.flatnonzero(d % step)[0])
+        i, p = int(at[j]), int(before[j])
+        return BadLineError(path, int(lines()[i]), f"id {int(ids[i])}: frame {int(frame[i])} is {int(d[j])} frames "
+                                                   f"after its annotation at line {int(lines()[p])}, not a multiple "
+                                                   f"of {why}")
+
+    if given is None:
+        if not len(d):
+            raise TrajkitError(f"{path}: nobody is annotated twice: the frame step cannot be derived from the data "
+                               f"(set [reader.scenes.{scene}] frame_step)")
+        steps, n = np.unique(d, return_counts=True)
+        step, common = int(np.gcd.reduce(d)), int(steps[np.argmax(n)])
+        if step != common:
+            raise off_grid(common, f"the step of {common} frames between the other annotations (set "
+                                   f"[reader.scenes.{scene}] frame_step if it is right)")
+    else:
+        step = given
+        if (d % step).any():
+            raise off_grid(step, f"the spec's frame_step {step}")
+    k = (frame.astype(np.int64) + step // 2) // step
+    rate = 1.0 / period
+    t = k / rate
+    shift = np.abs(t - frame * (period / step))
+    return t, {"frame_step": step, "frame_step_from": "data" if given is None else "spec (checked)",
+               "annotation_period_s": period, "fps": step / period,
+               "time": f"t = floor((frame + {step // 2}) / {step}) * {period:g} (frame / {step / period:g}, "
+                       f"on its nearest {period:g} s slot)",
+               "frame_phases": sorted({int(p) for p in np.unique(frame % step)}),
+               "max_shift_s": round(float(shift.max()), 9)}
+
+
+def _tracks(a: np.ndarray, raw: bytes, path: str, names: tuple[str, ...], xy: tuple[str, str],
+            s: SceneSettings, period: float, scene: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                                  dict[str, Any]]:
+    """An annotation file's rows as (id, t, x, y), duplicates refused, and its clock."""
+    frame, ids = a[:, names.index("frame")].astype(np.int64), a[:, names.index("id")].astype(np.int64)
+    cache: dict[str, np.ndarray] = {}
+
+    def lines() -> np.ndarray:
+        if "l" not in cache:
+            cache["l"] = _scan(raw, path, names)[1]
+        return cache["l"]
+
+    order = np.lexsort((frame, ids))
+    dup = np.flatnonzero((ids[order][1:] == ids[order][:-1]) & (frame[order][1:] == frame[order][:-1]))
+    if len(dup):
+        first, again = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
+        raise BadLineError(path, int(lines()[again]), f"duplicate row for id {ids[again]} frame {frame[again]} "
+                                                      f"(first at line {lines()[first]})")
+    t, clock = _clock(frame, ids, order, s.frame_step, period, lines, path, scene)
+    x, y = a[:, names.index(xy[0])], a[:, names.index(xy[1])]
+    return ids, t, x.copy(), y.copy(), {**clock, "frames": int(len(np.unique(frame)))}
+
+
+def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, transform: PixelToWorld | None
+               ) -> Scene:
+    """One scene from its file (the kind by its name, see the module docstring)."""
+    raw = read_bytes(path)
+    source = SourceFile.of(path, raw, root).record()
+    s, period, fps = rs.of(scene)
+    p = str(path)
+    if path.name == "annotation.vsp":
+        assert transform is not None
+        sp = ucy_vsp.parse_vsp(raw, p)
+        if sp.n_splines == 0:
+            raise TrajkitError(f"{p}: no splines")
+        m = transform.matrix
+        if m[2, 0] == 0.0 and m[2, 1] == 0.0:  # affine: map the control points, then interpolate in metres
+            ids, frame, x, y = ucy_vsp.densify(sp, *transform.apply(sp.u, sp.v))
+        else:  # a homography bends straight lines' timing: interpolate in pixels, as the format says
+            ids, frame, u, v = ucy_vsp.densify(sp)
+            x, y = transform.apply(u, v)
+        info = {"format": "vsp", "lines": sp.lines, "splines": sp.n_splines, "control_points": len(sp),
+                "video_fps": fps, "time": f"t = frame / {fps:g}"}
+        return Scene(ids, frame / fps, x, y, {**source, "format": "vsp"},
+                     {**info, "agents": sp.n_splines, "samples": len(ids)})
+    kind, names, xy = ("obsmat", OBSMAT, ("pos_x", "pos_y")) if path.name == "obsmat.txt" else \
+        ("world_txt", WORLD_TXT, ("x", "y"))
+    a = read_numeric(raw, p, names)
+    ids, t, x, y, clock = _tracks(a, raw, p, names, xy, s, period, scene)
+    info = {"format": kind, "lines": len(a), **clock, "agents": int(len(np.unique(ids))), "samples": len(ids)}
+    return Scene(ids, t, x, y, {**source, "format": kind}, info)
+
+
+_DATASET = pd.CategoricalDtype(["eth_ucy"])
+_TYPES = pd.CategoricalDtype(list(AGENT_TYPES))
+_PEDESTRIAN = AGENT_TYPES.index("pedestrian")
+
+
+def scene_tracks(sc: Scene, scene: str) -> dict[str, Any]:
+    """A scene as stage columns (stages.TRACK_COLUMNS): pedestrians, none controlled."""
+    n = len(sc.t)
+    zeros = np.zeros(n, np.int8)
+    return {
+        "dataset": pd.Categorical.from_codes(zeros, dtype=_DATASET, validate=False),
+        "scene": pd.Categorical.from_codes(zeros, dtype=pd.CategoricalDtype([scene]), validate=False),
+        "agent_id": np.asarray(sc.agent_id, np.int64),
+        "agent_type": pd.Categorical.from_codes(np.full(n, _PEDESTRIAN, np.int8), dtype=_TYPES, validate=False),
+        "controlled": np.zeros(n, bool),
+        "t": np.asarray(sc.t, np.float64),
+        "x": np.asarray(sc.x, np.float64),
+        "y": np.asarray(sc.y, np.float64),
+    }
+
+
+def scene_file(folder: Path) -> Path | None:
+    """The file a scene folder is read from (vsp, then obsmat, then its one world .txt); None when it has none."""
+    for name in ("annotation.vsp", "obsmat.txt"):
+        if (folder / name).is_file():
+            return folder / name
+    txt = sorted(p for p in folder.glob("*.txt") if p.is_file() and p.name.lower() not in NOT_TRACKS)
+    if len(txt) > 1:
+        raise TrajkitError(f"{folder} holds several world-coordinate .txt files ({', '.join(p.name for p in txt)}) "
+                           "and no annotation.vsp or obsmat.txt: keep one per scene folder")
+    return txt[0] if txt else None
+
+
+def scene_files(root: Path) -> dict[str, Path]:
+    """Every scene under `root` -> its file, sorted by scene name."""
+    out: dict[str, Path] = {}
+    for group in GROUPS:
+        base = Path(root) / group
+        for folder in sorted(p for p in base.glob("*") if p.is_dir()) if base.is_dir() else []:
+            f = scene_file(folder)
+            if f is None:
+                continue
+            if folder.name in out:
+                raise TrajkitError(f"scene {folder.name} is in both {out[folder.name].parent} and {folder}")
+            out[folder.name] = f
+    return dict(sorted(out.items()))
+
+
+IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+
+@register_reader("eth_ucy")
+class EthUcyReader(DatasetReader):
+    """ETH and UCY scenes from `<root>/eth/<scene>/` and `<root>/ucy/<scene>/`."""
+
+    dataset = "eth_ucy"
+    sections = {"reader": EthUcyReaderSettings, "transform": TransformSpec}
+
+    def scenes(self, root: Path) -> list[str]:
+        return list(scene_files(root))
+
+    def scene_path(self, root: Path, scene: str) -> Path:
+        if not scene or scene in (".", "..") or "/" in scene or "\\" in scene:
+            raise TrajkitError(f"scene name {scene!r} is not a scene folder's name (e.g. seq_eth, zara02)")
+        for group in GROUPS:
+            folder = Path(root) / group / scene
+            if folder.is_dir() and (f := scene_file(folder)) is not None:
+                return f
+        return Path(root) / "{eth,ucy}" / scene  # not a file: select_scenes reports it missing
+
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
+        """Parse the scenes on all cores (pandas' parser and hashlib release the GIL), in scene order."""
+        root = Path(root)
+        rs: EthUcyReaderSettings = settings["reader"]
+        spec: TransformSpec = settings["transform"]
+        files = {s: self.scene_path(root, s) for s in scenes}
+        pixel = [s for s in scenes if files[s].name == "annotation.vsp"]
+        if pixel and not spec.model_fields_set:
+            raise TrajkitError(f"{spec_path}: UCY scene(s) {', '.join(pixel)} are in pixels, and the spec has no "
+                               "[transform] (a 3x3 matrix, a matrix file or correspondences)")
+        resolver = TransformResolver(spec, root, spec_path.parent, str(spec_path))
+        transforms = {s: resolver.get(s) for s in pixel}  # fail early, before parsing anything
+
+        def one(scene: str) -> Scene:
+            try:
+                return read_scene(scene, files[scene], root, rs, transforms.get(scene))
+            except BadLineError:
+                raise  # already names the file and line
+            except TrajkitError as e:
+                raise TrajkitError(f"eth_ucy scene {scene}: {e}") from None
+
+        with ThreadPoolExecutor(max_workers=min(len(scenes), os.cpu_count() or 1) or 1) as pool:
+            read = list(progress(pool.map(one, scenes), desc="ETH/UCY scenes", total=len(scenes)))
+        tracks, sources, per_scene, records = [], [], {}, {}
+        totals = dict.fromkeys(("lines", "splines", "control_points", "samples"), 0)
+        for scene, sc in zip(scenes, read, strict=True):
+            tracks.append(scene_tracks(sc, scene))
+            sources.append({"scene": scene, **sc.source, "rows": sc.info["lines"]})
+            per_scene[scene] = sc.info
+            for k in totals:
+                totals[k] += int(sc.info.get(k, 0))
+            records[scene] = transforms[scene].record() if scene in transforms else {
+                "matrix": IDENTITY, "method": "world", "estimate": False,
+                "source": f"{sc.source['path']} is in world metres"
+                          + (" (x = pos_x, y = pos_y)" if sc.info["format"] == "obsmat" else "")}
+        meta = {
+            "sources": sources,
+            "transforms": records,
+            "reader": {"annotation_period_s": rs.annotation_period_s, "video_fps": rs.video_fps, **totals,
+                       "scenes": per_scene},
+            "dropped": {},
+        }
+        return ReadResult(tracks=tracks, meta=meta)
+
+    def summary(self, meta: dict[str, Any]) -> list[str]:
+        lines = []
+        for scene, info in meta["reader"]["scenes"].items():
+            rec = meta["transforms"][scene]
+            how = f"{info['format']}, {info['time']}, {info['agents']} people, {info['samples']} samples"
+            if rec["method"] != "world":
+                how += f", pixels -> metres by {rec['method']}"
+                fit = (rec.get("provenance") or {}).get("fit_rms_m")
+                how += f" (fit RMS {fit * 1e3:.2f} mm)" if isinstance(fit, float) else ""
+            lines.append(f"  {scene}: {how}, {meta['rows_by_scene'].get(scene, 0)} rows")
+        return lines
