@@ -207,3 +207,26 @@ def test_unknown_scene_and_unusable_folders(tmp_path):
     r = _run("run", "eth_ucy", "--root", root, "--out", tmp_path / "o")
     assert r.exit_code == 2 and "several world-coordinate .txt files (a.txt, b.txt)" in r.output, r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_spec_transforms_homography_and_none(tmp_path):
+    root = tmp_path / "eu"
+    _write(root / "ucy" / "zara77" / "annotation.vsp", VSP)
+    text = (ROOT / "pipelines" / "eth_ucy.toml").read_text()
+    head = text[: text.index("[transform]")]
+    tail = text[text.index("[stages]"):]
+    h = [[0.02, 0.001, 7.5], [0.0005, 0.024, 6.8], [1e-4, -2e-4, 1.0]]
+    (tmp_path / "h.toml").write_text(head + f'[transform]\nmethod = "matrix"\nmatrix = {h}\n\n' + tail)
+    r = _run("run", tmp_path / "h.toml", "--root", root, "--out", tmp_path / "o")
+    assert r.exit_code == 0, r.output
+    df = read_table(tmp_path / "o" / "eth_ucy.parquet").df
+    one = df[df["agent_id"] == 1]
+    # a homography maps the linearly moving pixel point (interpolated in pixels, as the format says)
+    u, v = np.interp(one["frame"] * 10, [0, 30, 60], [-100.0, 0.0, 100.0]), np.interp(one["frame"] * 10,
+                                                                                        [0, 30, 60], [20, 25, 30])
+    w = np.c_[u, v, np.ones(len(u))] @ np.array(h).T
+    np.testing.assert_allclose(one["x"], w[:, 0] / w[:, 2], atol=1e-9)
+    np.testing.assert_allclose(one["y"], w[:, 1] / w[:, 2], atol=1e-9)
+    (tmp_path / "none.toml").write_text(head + tail)
+    r = _run("run", tmp_path / "none.toml", "--root", root, "--out", tmp_path / "p")
+    assert r.exit_code == 2 and "zara77 are in pixels, and the spec has no [transform]" in r.output, r.output

@@ -153,68 +153,70 @@ class Scene:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _clock(frame: np.ndarray, ids: np.ndarray, order: np.ndarray, given: int | None, period: float, lines: Any,
-           path: str, scene: str) -> tuple[np.ndarray, dict[str, Any]]:
-    """t of each annotation (see the module docstring) and the clock's record. `order` sorts the rows by (id,
-    frame); `lines()` gives the rows' line numbers (computed only for an error)."""
-    fo, io_ = frame[order], ids[order]
-    same = io_[1:] == io_[:-1]
-    d = (fo[1:] - fo[:-1])[same]  # each person's frame differences
-    at, before = order[1:][same], order[:-1][same]  # the rows of the later and earlier frame of each difference
+def _clock(fo: np.ndarray, io_: np.ndarray, same: np.ndarray, d: np.ndarray, given: int | None, period: float,
+           line_of: Any, path: str, scene: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """t of each annotation (see the module docstring) and the clock's record, for rows sorted by (id, frame):
+    `same[i]` says rows i and i + 1 are one person's, `d` is their frame difference; `line_of(i)` gives the line of
+    sorted row i (computed only for an error)."""
+    dp = d[same]  # each person's frame differences
 
     def off_grid(step: int, why: str) -> BadLineError:
-        j = int(np.flatnonzero(d % step)[0])
-        i, p = int(at[j]), int(before[j])
-        return BadLineError(path, int(lines()[i]), f"id {int(ids[i])}: frame {int(frame[i])} is {int(d[j])} frames "
-                                                   f"after its annotation at line {int(lines()[p])}, not a multiple "
-                                                   f"of {why}")
+        j = int(np.flatnonzero(same)[np.flatnonzero(dp % step)[0]])
+        return BadLineError(path, line_of(j + 1), f"id {int(io_[j + 1])}: frame {int(fo[j + 1])} is {int(d[j])} "
+                                                  f"frames after its annotation at line {line_of(j)}, not a multiple "
+                                                  f"of {why}")
 
     if given is None:
-        if not len(d):
+        if not len(dp):
             raise TrajkitError(f"{path}: nobody is annotated twice: the frame step cannot be derived from the data "
                                f"(set [reader.scenes.{scene}] frame_step)")
-        steps, n = np.unique(d, return_counts=True)
-        step, common = int(np.gcd.reduce(d)), int(steps[np.argmax(n)])
+        steps, n = np.unique(dp, return_counts=True)
+        step, common = int(np.gcd.reduce(steps)), int(steps[np.argmax(n)])
         if step != common:
             raise off_grid(common, f"the step of {common} frames between the other annotations (set "
                                    f"[reader.scenes.{scene}] frame_step if it is right)")
     else:
         step = given
-        if (d % step).any():
+        if (dp % step).any():
             raise off_grid(step, f"the spec's frame_step {step}")
-    k = (frame.astype(np.int64) + step // 2) // step
-    rate = 1.0 / period
-    t = k / rate
-    shift = np.abs(t - frame * (period / step))
+    k = (fo + step // 2) // step
+    t = k / (1.0 / period)  # k / 2.5: bit for bit the grid's own times
+    shift = np.abs(t - fo * (period / step))
     return t, {"frame_step": step, "frame_step_from": "data" if given is None else "spec (checked)",
                "annotation_period_s": period, "fps": step / period,
                "time": f"t = floor((frame + {step // 2}) / {step}) * {period:g} (frame / {step / period:g}, "
                        f"on its nearest {period:g} s slot)",
-               "frame_phases": sorted({int(p) for p in np.unique(frame % step)}),
+               "frame_phases": [int(p) for p in np.flatnonzero(np.bincount(fo % step, minlength=step))],
                "max_shift_s": round(float(shift.max()), 9)}
 
 
 def _tracks(a: np.ndarray, raw: bytes, path: str, names: tuple[str, ...], xy: tuple[str, str],
             s: SceneSettings, period: float, scene: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                                   dict[str, Any]]:
-    """An annotation file's rows as (id, t, x, y), duplicates refused, and its clock."""
+    """An annotation file's rows as (id, t, x, y) sorted by id then frame, duplicates refused, and its clock."""
     frame, ids = a[:, names.index("frame")].astype(np.int64), a[:, names.index("id")].astype(np.int64)
+    order = np.lexsort((frame, ids))
+    fo, io_ = frame[order], ids[order]
+    same = io_[1:] == io_[:-1]
+    d = fo[1:] - fo[:-1]
     cache: dict[str, np.ndarray] = {}
 
-    def lines() -> np.ndarray:
+    def line_of(i: int) -> int:
+        """The line of sorted row i."""
         if "l" not in cache:
             cache["l"] = _scan(raw, path, names)[1]
-        return cache["l"]
+        return int(cache["l"][order[i]])
 
-    order = np.lexsort((frame, ids))
-    dup = np.flatnonzero((ids[order][1:] == ids[order][:-1]) & (frame[order][1:] == frame[order][:-1]))
+    dup = np.flatnonzero(same & (d == 0))
     if len(dup):
-        first, again = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
-        raise BadLineError(path, int(lines()[again]), f"duplicate row for id {ids[again]} frame {frame[again]} "
-                                                      f"(first at line {lines()[first]})")
-    t, clock = _clock(frame, ids, order, s.frame_step, period, lines, path, scene)
-    x, y = a[:, names.index(xy[0])], a[:, names.index(xy[1])]
-    return ids, t, x.copy(), y.copy(), {**clock, "frames": int(len(np.unique(frame)))}
+        first, again = sorted((line_of(int(dup[0])), line_of(int(dup[0]) + 1)))
+        i = int(dup[0])
+        raise BadLineError(path, again, f"duplicate row for id {io_[i]} frame {fo[i]} (first at line {first})")
+    t, clock = _clock(fo, io_, same, d, s.frame_step, period, line_of, path, scene)
+    x, y = a[order, names.index(xy[0])], a[order, names.index(xy[1])]
+    frames = np.sort(frame) if (frame[1:] < frame[:-1]).any() else frame
+    return io_, t, x, y, {**clock, "frames": int(1 + np.count_nonzero(frames[1:] != frames[:-1])),
+                          "agents": int(1 + np.count_nonzero(~same))}
 
 
 def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, transform: PixelToWorld | None
@@ -243,7 +245,7 @@ def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, tra
         ("world_txt", WORLD_TXT, ("x", "y"))
     a = read_numeric(raw, p, names)
     ids, t, x, y, clock = _tracks(a, raw, p, names, xy, s, period, scene)
-    info = {"format": kind, "lines": len(a), **clock, "agents": int(len(np.unique(ids))), "samples": len(ids)}
+    info = {"format": kind, "lines": len(a), **clock, "samples": len(ids)}
     return Scene(ids, t, x, y, {**source, "format": kind}, info)
 
 
@@ -258,7 +260,7 @@ def scene_tracks(sc: Scene, scene: str) -> dict[str, Any]:
     zeros = np.zeros(n, np.int8)
     return {
         "dataset": pd.Categorical.from_codes(zeros, dtype=_DATASET, validate=False),
-        "scene": pd.Categorical.from_codes(zeros, dtype=pd.CategoricalDtype([scene]), validate=False),
+        "scene": pd.Categorical.from_codes(zeros, categories=pd.Index([scene], dtype=object), validate=False),
         "agent_id": np.asarray(sc.agent_id, np.int64),
         "agent_type": pd.Categorical.from_codes(np.full(n, _PEDESTRIAN, np.int8), dtype=_TYPES, validate=False),
         "controlled": np.zeros(n, bool),
