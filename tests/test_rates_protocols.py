@@ -187,3 +187,36 @@ def test_folds_by_scene_keep_short_clips_whole():
         build_table(parts[0], StageSettings(folds="scenes"))
     with pytest.raises(TrajkitError, match="folds must be one of"):
         build_table(parts[0], StageSettings(folds="random"))
+
+
+def _cli(*args: object):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_real_eth_ucy_table_at_2_5_hz_through_leave_one_out(eth_ucy_root, tmp_path):
+    """The shared ETH/UCY files -> a 2.5 Hz table -> windows -> training -> the leave-one-out bench (CTRV, RED)."""
+    r = _cli("run", "eth_ucy", "--root", eth_ucy_root, "--scenes", "seq_hotel,zara02,zara03", "--out", tmp_path / "t")
+    assert r.exit_code == 0, r.output
+    tab = read_table(tmp_path / "t" / "eth_ucy.parquet")
+    assert tab.grid_hz == 2.5
+    r = _cli("bench", "--data", tmp_path / "t", "--models", "ctrv,red", "--quick", "--protocol", "leave-one-out",
+             "--obs", "8", "--pred", "12", "--out", tmp_path / "b")
+    assert r.exit_code == 0, r.output
+    rep = json.loads((tmp_path / "b" / "table1.json").read_text())
+    assert rep["grid_hz"] == 2.5 and rep["folds"] == {"HOTEL": ["seq_hotel"], "ZARA2": ["zara02"]}
+    ade = {(x["model"], x["dataset"]): x["ade"] for x in rep["results"]}
+    # at 2.5 Hz a 4.8 s forecast is off by decimetres, not by the centimetres of a 15 Hz step (a rate mix-up)
+    assert all(0.1 < v < 3.0 for v in ade.values()), ade
+
+
+def test_real_dut_table_at_15_hz_through_the_bench_with_close_range(dut_root, tmp_path):
+    """The shared DUT clips -> 15 Hz table -> windows -> training -> bench, with the within-5 m and 2 m rows."""
+    r = _cli("run", "dut", "--root", dut_root, "--out", tmp_path / "t")
+    assert r.exit_code == 0, r.output
+    r = _cli("bench", "--data", tmp_path / "t", "--models", "ctrv,red", "--quick", "--horizons", "12", "--k", "0",
+             "--out", tmp_path / "b")
+    assert r.exit_code == 0, r.output
+    assert "within 5 m" in r.output and "within 2 m" in r.output
+    rep = json.loads((tmp_path / "b" / "table1.json").read_text())
+    groups = {x["group"]: x["agents"] for x in rep["results"] if x["model"] == "ctrv"}
+    assert groups["all"] > groups["within 5 m"] > groups["within 2 m"] > 0
