@@ -9,8 +9,9 @@ candidate only (where there are too few of those, as in the crowded students01, 
 reference id i), then every track takes the candidate nearest under the current fit and the fit is redone until the
 matching stops changing. (crowds_zara03.txt cuts people into 8 s pieces with new ids, so ids cannot be matched by
 number.) The fit is least-squares affine over every matched sample inside its spline's span (reference samples
-outside it, a few frames past a spline's end, are left out and counted); cv2.findHomography (least squares, no
-RANSAC) is fitted too, for comparison: it does no better.
+outside it, which the benchmark extrapolates up to 5 frames beyond a spline's first and last control points, are
+left out and counted); cv2.findHomography (least squares, no RANSAC) is fitted too, for comparison: it does no
+better.
 
     python bench/fit_ucy_transform.py [--root DIR]     # DIR: the eth_ucy folder (default: $TRAJKIT_DATA/eth_ucy)
 """

@@ -42,7 +42,7 @@ def test_ucy_matches_the_benchmark_world_files(eth_ucy_root, tmp_path):
     r = pd.DataFrame({"frame": ref[:, 0].astype(int) // 10, "agent_id": ref[:, 1].astype(int), "rx": ref[:, 2],
                       "ry": ref[:, 3]})
     hit = r.merge(s[["frame", "agent_id", "x", "y"]], on=["frame", "agent_id"])
-    assert len(hit) >= 0.98 * len(ref)  # the rest lie a few frames past a spline's end (the benchmark extrapolates)
+    assert len(hit) >= 0.98 * len(ref)  # the rest: the benchmark extrapolates up to 5 frames beyond a spline's ends
     err = np.hypot(hit["x"] - hit["rx"], hit["y"] - hit["ry"])
     assert err.max() < 0.01, err.max()
     # zara03: the reference cuts people into 8 s pieces with new ids: each piece is matched to its nearest person

@@ -340,8 +340,12 @@ class EthUcyReader(DatasetReader):
             except TrajkitError as e:
                 raise TrajkitError(f"eth_ucy scene {scene}: {e}") from None
 
+        # The biggest files first, so that the cores finish together; the results are kept in scene order.
+        big_first = sorted(scenes, key=lambda s: -files[s].stat().st_size)
         with ThreadPoolExecutor(max_workers=min(len(scenes), os.cpu_count() or 1) or 1) as pool:
-            read = list(progress(pool.map(one, scenes), desc="ETH/UCY scenes", total=len(scenes)))
+            done = dict(zip(big_first, progress(pool.map(one, big_first), desc="ETH/UCY scenes", total=len(scenes)),
+                            strict=True))
+        read = [done[s] for s in scenes]
         tracks, sources, per_scene, records = [], [], {}, {}
         totals = dict.fromkeys(("lines", "splines", "control_points", "samples"), 0)
         for scene, sc in zip(scenes, read, strict=True):
