@@ -22,10 +22,11 @@ info.txt) of each person, on every `frame_step`-th video frame: 6 in seq_eth, 10
 frames, which must also be the most common one) unless the spec gives it per scene (then checked: every person's
 frame differences a multiple of it). The video clock is t = frame / fps with fps = step / period; each annotation
 is put on its nearest 0.4 s slot: t = floor((frame + step // 2) / step) * period, so every annotation lies on the
-2.5 Hz grid and the table's rows are the annotations themselves. This moves a whole run of annotations by the
-same amount, under half a step: the runs do not start on the same frame modulo the step (seq_hotel's are on
-frames 1, 11, 21, ...: 0.04 s earlier; seq_eth changes phase at some of its gaps, where nobody is annotated, so
-that a person's own timing is never changed). The step, the phases and the largest shift are in the metadata.
+2.5 Hz grid and the table's rows are the annotations themselves. The rounding moves an annotation by under half
+a step (at most 0.2 s), and by the same amount for all annotations on one phase (frame mod step); a person's
+frames all share one phase (their differences are multiples of the step), so a person's own timing is unchanged.
+seq_hotel's annotations are all on frames 1, 11, 21, ... (moved 0.04 s earlier); seq_eth's change phase (0, 5,
+3) at gaps where nobody is annotated. The step, the phases and the largest shift are in the metadata.
 
 Bad input: every malformed line is a BadLineError naming the file and line (there is no skip option: a broken
 spline structure cannot be skipped safely); duplicate (id, frame) rows name both lines.
