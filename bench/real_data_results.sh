@@ -21,5 +21,5 @@ if [[ $what == dut || $what == all ]]; then
 fi
 if [[ $what == eth_ucy || $what == all ]]; then
   run "$BIN/trajkit" bench --data "$OUT/eth_ucy" --models ctrv,red,slstm,rrnn_vel --protocol leave-one-out \
-    --obs 8 --pred 12 --epochs 10 --max-train-windows 3000 --k 20 --out "$OUT/results/eth_ucy"
+    --obs 8 --pred 12 --epochs 6 --max-train-windows 2000 --k 20 --out "$OUT/results/eth_ucy"
 fi
