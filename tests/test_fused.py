@@ -291,3 +291,24 @@ def test_require_finite_names_the_first_bad_entry_and_counts_the_rest():
     batch.pos[1, 0, 6] = NAN  # the ground truth: not counted
     with pytest.raises(TrajkitError, match=r"\(pos\[0, 1, 2\] = \(nan, \S+\); 1 more such entry\)"):
         require_finite(batch)
+
+
+def test_a_killed_build_leaves_no_lock_that_hangs_the_next(tmp_path):
+    """torch waits for ever on the build lock of a build that was killed: an old lock is removed, a fresh one kept."""
+    import os
+    import time
+    import warnings
+
+    from trajkit.models.kernels import fused
+
+    lock = tmp_path / "lock"
+    lock.touch()
+    fused._clear_stale_lock(lock)
+    assert lock.exists()  # a build may be running
+    old = time.time() - fused.STALE_LOCK_S - 5
+    os.utime(lock, (old, old))
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        fused._clear_stale_lock(lock)
+    assert not lock.exists() and "stale build lock" in str(w[0].message)
+    fused._clear_stale_lock(lock)  # none: nothing to do

@@ -140,8 +140,9 @@ def test_metrics_by_hand():
     # NLL of a standard bivariate normal at its mean: log(2 pi)
     params = torch.tensor([[[0.0, 0.0, 1.0, 1.0, 0.0]]])
     assert bivariate_nll(params, torch.zeros(1, 1, 2)).item() == pytest.approx(math.log(2 * math.pi), rel=1e-6)
-    close = metrics.close_range(torch.tensor([[[0.0, 4.9], [0.0, 5.1]]]), torch.zeros(1, 2), torch.tensor([True]))
-    assert close.tolist() == [[True, False]]
+    d = metrics.robot_distance(torch.tensor([[[0.0, 4.9], [0.0, 5.1]]] * 2), torch.zeros(2, 2),
+                               torch.tensor([True, False]))
+    assert d[0].tolist() == pytest.approx([4.9, 5.1]) and torch.isinf(d[1]).all()
 
 
 def test_fill_observed_uses_only_earlier_or_first_steps():

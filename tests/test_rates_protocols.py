@@ -131,7 +131,8 @@ def test_bench_leave_one_out_at_2_5_hz(tmp_path):
                                   "--protocol", "leave-one-out", "--obs", "8", "--pred", "12",
                                   "--out", str(tmp_path / "b")])
     assert r.exit_code == 0, r.output
-    assert "Leave-one-out, 8 -> 12 steps" in r.output and "Linear (Social GAN, published) | 1.33 / 2.94" in r.output
+    assert "Leave-one-out, 8 -> 12 steps at 2.5 Hz" in r.output
+    assert "Linear (Social GAN, published) | 1.33 / 2.94" in r.output
     rep = json.loads((tmp_path / "b" / "table1.json").read_text())
     assert rep["grid_hz"] == 2.5 and rep["protocol"] == "leave-one-out"
     assert {r_["dataset"] for r_ in rep["results"]} == {"ETH", "HOTEL"}
@@ -149,18 +150,27 @@ def test_ablation_variant_is_rrnn_vel_with_the_robot_zeroed():
     assert var["train"] == base["train"] and var["quick"] == base["quick"]
 
 
-def test_crowded_batches_train_in_passes(tmp_path):
-    """A batch over the edge budget is split into passes: training runs and its loss matches one pass's closely."""
+@pytest.mark.parametrize("name", ["rrnn_vel", "slstm", "red"])
+def test_crowded_batches_train_in_passes_with_the_whole_batch_gradient(name):
+    """Windows of 3 and of 12 agents in one batch: split into passes (max_edges tiny), one training step gives the
+    same weights and loss as the batch in one pass."""
+    import torch
+
     from trajkit.models.training import TrainConfig
 
-    ws = build_windows([synthetic_table(n_agents=12, duration_s=20.0)], WindowSpec(12, 8))
+    small = synthetic_table(n_agents=3, duration_s=20.0, seed=1)
+    big = synthetic_table(n_agents=12, duration_s=20.0, seed=2, dataset="other")
+    ws = build_windows([small, big], WindowSpec(12, 8))
     s = split_windows(ws)
-    losses = []
-    for max_edges in (10**9, 200):
-        m = registry.get("red")()
-        h = m.fit(s.train.limit(32), s.val.limit(16), TrainConfig(epochs=1, batch_size=16, max_edges=max_edges))
-        losses.append(h[0]["train_loss"])
-    assert np.isfinite(losses).all() and abs(losses[0] - losses[1]) < 0.05 * abs(losses[0]) + 0.05
+    train = s.train.subset(np.r_[np.flatnonzero(s.train.n_agents == 3)[:6], np.flatnonzero(s.train.n_agents == 12)[:6]])
+    out = []
+    for max_edges in (10**9, 150):
+        m = registry.get(name)()
+        h = m.fit(train, s.val.limit(8), TrainConfig(epochs=1, batch_size=12, max_edges=max_edges, seed=0))
+        out.append((h[0]["train_loss"], {k: v.clone() for k, v in m.net.state_dict().items()}))
+    assert out[0][0] == pytest.approx(out[1][0], rel=1e-5, abs=1e-6)
+    for k, v in out[0][1].items():
+        assert torch.allclose(v, out[1][1][k], rtol=1e-4, atol=1e-6), k
 
 
 def test_folds_by_scene_keep_short_clips_whole():
@@ -183,8 +193,9 @@ def test_folds_by_scene_keep_short_clips_whole():
     test, val, train = (set(names[x.scene]) for x in (s.test, s.val, s.train))
     assert test == {"clip04", "clip09"} and val == {"clip03", "clip08"}
     assert train and not (train & val) and not (train & test)
-    with pytest.raises(TrajkitError, match="at least 5 scenes"):
-        build_table(parts[0], StageSettings(folds="scenes"))
+    one = build_table(parts[0], StageSettings(folds="scenes"))  # one clip cannot fill five folds: cut by time
+    assert "folds" not in one.meta and "cut by time" in one.meta["folds_note"]
+    assert sorted(one.df["fold"].unique()) == [0, 1, 2, 3, 4]
     with pytest.raises(TrajkitError, match="folds must be one of"):
         build_table(parts[0], StageSettings(folds="random"))
 

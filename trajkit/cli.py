@@ -147,7 +147,7 @@ def simulate_herd_cmd(out: str, cows: int, duration: float, seed: int, beams: st
 @click.option("--out", "out", required=True, type=click.Path(), help="output folder")
 @click.option("--spec", default=None, type=click.Path(), help="pipeline spec (default pipelines/arath.toml)")
 def fuse_lidar_cmd(bag: str, out: str, spec: str | None) -> None:
-    """LiDAR + camera fusion: ground, clusters, tracks, classes -> the canonical 15 Hz table."""
+    """LiDAR + camera fusion: ground, clusters, tracks, classes -> the canonical table (15 Hz)."""
     import time
 
     from trajkit.robot.fusion import fuse_lidar
@@ -189,8 +189,8 @@ def eval_tracks_cmd(bag: str, tracks: str, spec: str | None, match_m: float, min
 @main.command("train")
 @click.option("--model", "model_name", required=True, help="Registered model name (see `trajkit models`).")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
-@click.option("--obs", "obs_len", type=int, default=12, show_default=True, help="Observed steps (15 Hz).")
-@click.option("--pred", "pred_len", type=int, default=8, show_default=True, help="Predicted steps (15 Hz).")
+@click.option("--obs", "obs_len", type=int, default=12, show_default=True, help="Observed grid steps.")
+@click.option("--pred", "pred_len", type=int, default=8, show_default=True, help="Predicted grid steps.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for the model, checkpoint, log.")
 @click.option("--config", "config_path", type=click.Path(path_type=str), default=None,
               help="Zoo config TOML (default zoo/<model>.toml).")

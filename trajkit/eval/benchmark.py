@@ -57,9 +57,11 @@ class BenchConfig:
     def window_spec(self, pred: int) -> WindowSpec:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
         within = self.protocol == "folds"
+        full = self.protocol == "leave-one-out"  # the benchmark scores people present at all obs + pred steps
         if self.obs is None:
-            return WindowSpec(HORIZONS[spec_for_horizon(pred).pred_len], pred, within_fold=within)
-        spec = WindowSpec(self.obs, pred, within_fold=within)
+            return WindowSpec(HORIZONS[spec_for_horizon(pred).pred_len], pred, within_fold=within,
+                              full_presence=full)
+        spec = WindowSpec(self.obs, pred, within_fold=within, full_presence=full)
         spec.check()
         return spec
 
@@ -208,7 +210,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     if close:
         md += "\n" + close
     if cfg.protocol == "leave-one-out":
-        md += "\n" + loo_markdown(results, cfg.models, cfg.horizons, folds_used)
+        md += "\n" + loo_markdown(results, cfg.models, cfg.horizons, folds_used, hz, cfg.k)
     write_texts(out, {"table1.md": md, "table1.csv": table.to_csv(index=False),
                       "table1.json": json.dumps(_no_nan(report), indent=2) + "\n"})
     report["markdown"] = md
@@ -266,8 +268,9 @@ def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: l
 
 
 def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int],
-                 folds_used: dict[str, list[str]]) -> str:
-    """The leave-one-out table (ADE / FDE and best-of-20 per held-out group) with the published rows beneath."""
+                 folds_used: dict[str, list[str]], hz: float | None, k: int) -> str:
+    """The leave-one-out table (ADE / FDE and best-of-k per held-out group), with the published rows beneath where
+    they apply (8 -> 12 steps at 2.5 Hz)."""
     df = pd.DataFrame([r for r in results if r["group"] == "all"])
     groups = [g for g in protocols.ETH_UCY_GROUPS if g in folds_used]
     parts = []
@@ -277,15 +280,17 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
             row = [registry.get(name).display_name]
             for g in groups:
                 sel = df[(df["model"] == name) & (df["dataset"] == g) & (df["horizon"] == h)]
-                row.append(_pair(sel) + (f" ({_pair(sel, 'min_ade', 'min_fde')})" if len(sel) else ""))
+                row.append(_pair(sel) + (f" ({_pair(sel, 'min_ade', 'min_fde')})" if len(sel) and k else ""))
             rows.append(row)
-        for pub, by_group in protocols.PUBLISHED_ETH_UCY.items():
-            rows.append([f"{pub} (Social GAN, published)"]
-                        + [" / ".join(f"{v:.2f}" for v in by_group[g]) if g in by_group else "–" for g in groups])
         obs = int(df[df["horizon"] == h]["obs"].iloc[0]) if len(df[df["horizon"] == h]) else 0
+        if (obs, h) == (8, 12) and hz is not None and abs(hz - 2.5) < 1e-9:
+            for pub, by_group in protocols.PUBLISHED_ETH_UCY.items():
+                rows.append([f"{pub} (Social GAN, published)"]
+                            + [" / ".join(f"{v:.2f}" for v in by_group[g]) if g in by_group else "–" for g in groups])
         scenes = "; ".join(f"{g} = {', '.join(folds_used[g])}" for g in groups)
-        parts.append(f"Leave-one-out, {obs} -> {h} steps: ADE / FDE (m) of the mean prediction (best-of-20 in "
-                     f"brackets); held out: {scenes}\n\n"
+        best = f" (best-of-{k} in brackets)" if k else ""
+        parts.append(f"Leave-one-out, {obs} -> {h} steps at {hz:g} Hz: ADE / FDE (m) of the mean prediction{best}, "
+                     f"people present at every step; held out: {scenes}\n\n"
                      + markdown.table(["Model", *groups], rows, align=["---"] + ["---:"] * len(groups), fmt=str))
     return "\n".join(parts)
 

@@ -12,10 +12,11 @@ import torch
 
 from trajkit.models.gaussian import bivariate_nll
 
-CLOSE_RANGE_M = 5.0
-"""An agent is close-range when within this distance of the controlled agent at the last observed step."""
 CLOSE_RANGES_M = (5.0, 2.0)
-"""The close-range radii reported beside the overall figures (issue 11: within 5 m and within 2 m of the vehicle)."""
+"""The close-range radii reported beside the overall figures (issue 11: within 5 m and within 2 m of the vehicle at
+the last observed step)."""
+CLOSE_RANGE_M = CLOSE_RANGES_M[0]
+"""The record flag `close_range`: within this distance of the controlled agent at the last observed step."""
 
 
 def displacement(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -66,12 +67,3 @@ def robot_distance(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_prese
     pos_last [B, N, 2], robot_last [B, 2], robot_present [B]."""
     d = displacement(pos_last, robot_last[:, None, :])
     return torch.where(robot_present[:, None], d, torch.full_like(d, float("inf")))
-
-
-def close_range(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_present: torch.Tensor,
-                radius: float = CLOSE_RANGE_M) -> torch.Tensor:
-    """[B, N] bool: agent within `radius` m of the controlled agent at the last observed step (False without one).
-
-    pos_last [B, N, 2], robot_last [B, 2], robot_present [B]."""
-    d = displacement(pos_last, robot_last[:, None, :])
-    return (d <= radius) & robot_present[:, None]

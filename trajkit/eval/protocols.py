@@ -89,6 +89,9 @@ def leave_one_out(ws: WindowSet) -> list[Fold]:
         if len(rest) == 0:
             raise TrajkitError(f"leave-one-out: holding out {g} leaves no training windows")
         s = split_windows(rest, test_fold=False)
+        if len(s.train) == 0:
+            raise TrajkitError(f"leave-one-out: holding out {g} leaves no training windows after the validation "
+                               "split (the other scenes are too short for this horizon)")
         train_scenes = np.unique(rest.scene)
         test = refit_stats(ws.subset(np.flatnonzero(is_held)), train_scenes)
         splits = Splits(train=refit_stats(s.train, train_scenes), val=refit_stats(s.val, train_scenes), test=test,

@@ -161,8 +161,14 @@ class TorchTrajectoryModel(TrajectoryModel):
         """The network, built from `self.config`."""
 
     @abstractmethod
+    def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """The training loss on `batch` (on self.device) as (sum of its terms, number of terms): the loss is their
+        ratio, and a batch split into passes adds the sums and counts, so its loss is that of the whole batch."""
+
     def loss(self, batch: Batch) -> torch.Tensor:
-        """Scalar training loss on `batch` (on self.device); lower is better; also used for validation."""
+        """Scalar training loss on `batch`: the mean of its terms; lower is better; also used for validation."""
+        total, count = self.loss_terms(batch)
+        return total / count.clamp(min=1)
 
     def prepare(self, train: Any) -> None:
         """Fit model-specific statistics on the training windows before training (default: none)."""

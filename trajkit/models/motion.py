@@ -19,7 +19,7 @@ def fill_observed(pos: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 def displacement_scale(train: object, max_windows: int = 4000, seed: int = 0) -> list[float]:
     """Per-axis RMS (metres) of the observed per-step displacements of targets in (up to `max_windows` of) the
     training windows: the unit models use for velocities, since the table's position std (whole-scene extent) is
-    far larger than one 15 Hz step."""
+    far larger than one grid step."""
     import numpy as np
 
     sub = train.limit(max_windows, seed=seed)

@@ -130,8 +130,9 @@ class RED(TorchTrajectoryModel):
         present = omask.any(dim=-1)
         return opos[present], omask[present], present
 
-    def loss(self, batch: Batch) -> torch.Tensor:
-        """Mean NLL of targets' present future positions (offsets from the last observed position, standardised)."""
+    def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """NLL of targets' present future positions (offsets from the last observed position, standardised):
+        (sum, count)."""
         obs = batch.obs_len
         sel = batch.target
         pos = batch.pos[sel]
@@ -141,7 +142,7 @@ class RED(TorchTrajectoryModel):
         fut = (pos[:, obs:] - last) / self._scale()
         fmask = mask[:, obs:]
         nll = bivariate_nll(params, fut)
-        return (nll * fmask).sum() / fmask.sum().clamp(min=1)
+        return (nll * fmask).sum(), fmask.sum()
 
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:

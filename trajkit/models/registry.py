@@ -41,7 +41,7 @@ def card_path(name: str) -> Path:
     return resources.packaged("zoo", name, ".md")
 
 
-def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str, Any]]:
+def load_config(name: str, path: str | Path | None = None, _seen: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
     --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing). A
     variant's file says `base = "<model>"` and gives only the keys it changes."""
@@ -50,9 +50,9 @@ def load_config(name: str, path: str | Path | None = None) -> dict[str, dict[str
     raw = read_toml(p, "config file")
     base = raw.pop("base", None)
     if base is not None:  # a variant: the sections of another zoo config, with this file's keys on top
-        if not isinstance(base, str) or base == name:
-            raise TrajkitError(f"{p}: 'base' must name another zoo model, got {base!r}")
-        parent = load_config(base)
+        if not isinstance(base, str) or base == name or base in _seen:
+            raise TrajkitError(f"{p}: 'base' must name another zoo model, not itself or a cycle, got {base!r}")
+        parent = load_config(base, _seen=(*_seen, name))
         for sec, table in raw.items():
             if isinstance(table, dict) and sec in parent:
                 raw[sec] = {**parent[sec], **table}

@@ -213,8 +213,9 @@ class SocialLSTM(TorchTrajectoryModel):
         """Fit the velocity unit on the training windows."""
         self.extra["motion_std"] = displacement_scale(train)
 
-    def loss(self, batch: Batch) -> torch.Tensor:
-        """Teacher-forced NLL of every next displacement of agents present in >= 50% of the observed steps."""
+    def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Teacher-forced NLL of every next displacement of agents present in >= 50% of the observed steps:
+        (sum, count)."""
         t = batch.pos.shape[2]
         pos_std = self._std(batch.pos)
         raw, _ = self.net.run(pos_std[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
@@ -223,7 +224,7 @@ class SocialLSTM(TorchTrajectoryModel):
         counted = batch.mask[:, :, : batch.obs_len].sum(dim=-1) >= min_target_steps(batch.obs_len)
         valid = batch.mask[:, :, :-1] & batch.mask[:, :, 1:] & counted[..., None]
         nll = bivariate_nll(p, (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit())
-        return (nll * valid).sum() / valid.sum().clamp(min=1)
+        return (nll * valid).sum(), valid.sum()
 
     def _rollout(self, batch: Batch, sample: bool = False, generator: torch.Generator | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -39,6 +39,8 @@ class Trainable(Protocol):
 
     def loss(self, batch: Any) -> torch.Tensor: ...
 
+    def loss_terms(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor]: ...
+
     def identity(self) -> dict[str, Any]: ...
 
     def load_state(self, state: dict[str, torch.Tensor], source: str) -> None: ...
@@ -116,18 +118,24 @@ def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: in
             if training:
                 opt.zero_grad(set_to_none=True)
             # crowded windows (a hundred agents: ten thousand edges each) go in passes of at most cfg.max_edges
-            # edges, each pass's loss weighted by its share of the windows; one pass (the same loss) otherwise
+            # edges: each pass back-propagates the sum of its loss terms, and the summed gradient is divided by the
+            # batch's number of terms, which is the gradient of the whole batch's mean loss
             parts = window_chunks(batch, cfg.max_edges)
-            loss_value = 0.0
+            loss_sum, loss_count = 0.0, 0.0
             for sl in parts:
-                sub = batch if len(parts) == 1 else slice_batch(batch, sl)
-                loss = model.loss(sub)
-                if not torch.isfinite(loss):
-                    raise TrajkitError(f"training of {model.name!r} diverged: loss {loss.item()} at epoch {epoch + 1}")
-                share = sub.size / batch.size
+                part_sum, part_n = model.loss_terms(batch if len(parts) == 1 else slice_batch(batch, sl))
+                if not torch.isfinite(part_sum):
+                    raise TrajkitError(f"training of {model.name!r} diverged: loss {part_sum.item()} at epoch "
+                                       f"{epoch + 1}")
                 if training:
-                    (loss * share if len(parts) > 1 else loss).backward()
-                loss_value += float(loss.detach()) * share
+                    (part_sum / part_n.clamp(min=1) if len(parts) == 1 else part_sum).backward()
+                loss_sum += float(part_sum.detach())
+                loss_count += float(part_n)
+            loss_value = loss_sum / max(loss_count, 1.0)
+            if training and len(parts) > 1:
+                for p in model.net.parameters():
+                    if p.grad is not None:
+                        p.grad /= max(loss_count, 1.0)
             if training:
                 torch.nn.utils.clip_grad_norm_(model.net.parameters(), cfg.clip_norm)
                 opt.step()

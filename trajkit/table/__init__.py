@@ -1,1 +1,2 @@
-"""The canonical 15 Hz track table and what reads it: schema, shared stages, resampling, windows, batches."""
+"""The canonical track table (15 Hz unless a spec says otherwise) and what reads it: schema, shared stages,
+resampling, windows, batches."""

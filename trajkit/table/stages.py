@@ -156,10 +156,9 @@ def build_table(
 
     # Folds: contiguous fifths of each scene's frame span (rows of a scene are contiguous now), or whole scenes
     # dealt round robin in name order.
-    if settings.folds == "scenes":
-        present = np.unique(g_scene)
-        if len(present) < settings.n_folds:
-            raise TrajkitError(f"folds = \"scenes\" needs at least {settings.n_folds} scenes, got {len(present)}")
+    present = np.unique(g_scene)
+    fold_by = settings.folds if len(present) >= settings.n_folds else "time"  # too few scenes to deal: cut by time
+    if fold_by == "scenes":
         rank = np.searchsorted(present, g_scene)
         fold = (rank % settings.n_folds).astype(np.int8)
     else:
@@ -203,8 +202,11 @@ def build_table(
     }
     meta["grid_hz"] = settings.hz
     meta["n_folds"] = settings.n_folds
-    if settings.folds != "time":  # tables cut by time (all before this setting) do not record it: same bytes
-        meta["folds"] = settings.folds
+    if fold_by != "time":  # tables cut by time (all before this setting) do not record it: same bytes
+        meta["folds"] = fold_by
+    elif settings.folds != "time":
+        meta["folds_note"] = (f"folds = \"{settings.folds}\" asked for, but {len(present)} scene(s) cannot fill "
+                              f"{settings.n_folds} folds: cut by time instead")
     dropped = dict(meta.get("dropped", {}))
     dropped["rows_in_frames_with_excluded_types"] = dropped_rows
     dropped["frames_with_excluded_types"] = dropped_frames

@@ -37,12 +37,14 @@ observed)."""
 class WindowSpec:
     """Which windows to cut: lengths in grid steps, the stride between window starts (in frames), and whether a
     window must lie inside one fold (the paper's 5-fold protocol; False for leave-one-scene-out protocols, where
-    whole scenes are held out)."""
+    whole scenes are held out), and the target rule: the paper's (`batch.target_rule`), or with `full_presence`
+    the ETH/UCY benchmark's (present at every step of the window, so ADE and FDE score the same people)."""
 
     obs_len: int
     pred_len: int
     stride: int = 1
     within_fold: bool = True
+    full_presence: bool = False
 
     @property
     def total(self) -> int:
@@ -222,6 +224,8 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
     is_ctrl[wid, local] = rows.controlled[ridx]
     n_obs = mask[:, :, :obs].sum(axis=2)
     target = target_rule(n_obs, mask[:, :, obs - 1], obs) & ~is_ctrl
+    if spec.full_presence:
+        target &= mask.all(axis=2)
     return Batch(
         pos=torch.from_numpy(pos),
         mask=torch.from_numpy(mask),
@@ -350,7 +354,10 @@ def _scene_windows(rows: _Rows, lo: int, hi: int, spec: WindowSpec) -> dict[str,
         s = starts_i[c : c + 1024]
         n_obs = cum[s + obs] - cum[s]
         last = present[s + obs]  # presence at the last observed step (row s + obs - 1, shifted by one)
-        n_targets[c : c + 1024] = target_rule(n_obs, last > 0, obs).sum(axis=1)
+        is_t = target_rule(n_obs, last > 0, obs)
+        if spec.full_presence:
+            is_t &= (cum[s + t_len] - cum[s]) == t_len
+        n_targets[c : c + 1024] = is_t.sum(axis=1)
         n_agents[c : c + 1024] = (n_obs > 0).sum(axis=1)
     has_t = n_targets > 0
     report["no_target"] = int((~has_t).sum())
@@ -452,8 +459,9 @@ def split_windows(ws: WindowSet, val_fraction: float = VAL_FRACTION, test_fold: 
     whose folds are whole scenes (`[stages] folds = "scenes"`), validation is the fold before the test fold."""
     rows = ws.rows
     is_test = ws.fold == rows.scene_test_fold[ws.scene] if test_fold else np.zeros(len(ws), bool)
-    by_scene = rows.scene_folds_by_scene[ws.scene] if len(rows.scene_folds_by_scene) else np.zeros(len(ws), bool)
-    if test_fold and by_scene.any():
+    by_scene = (rows.scene_folds_by_scene[ws.scene] if test_fold and len(rows.scene_folds_by_scene)
+                else np.zeros(len(ws), bool))  # without a test fold, every scene gets the time-block validation
+    if by_scene.any():
         val_fold = (rows.scene_test_fold[ws.scene] - 1) % N_FOLDS
         is_val_s = by_scene & ~is_test & (ws.fold == val_fold)
         is_train_s = by_scene & ~is_test & ~is_val_s

@@ -15,6 +15,7 @@ import hashlib
 import os
 import platform
 import shutil
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,23 @@ def _name() -> str:
     return "trajkit_fused_" + key.hexdigest()[:8]
 
 
+STALE_LOCK_S = 600.0
+"""A build lock older than this is left by a build that was killed (a build takes about a minute here): torch would
+wait on it for ever, so it is removed."""
+
+
+def _clear_stale_lock(lock: Path) -> None:
+    """Remove torch's build lock `lock` when a killed build left it behind (older than STALE_LOCK_S)."""
+    try:
+        age = time.time() - lock.stat().st_mtime
+    except OSError:
+        return
+    if age > STALE_LOCK_S:
+        warnings.warn(f"trajkit: removing the stale build lock {lock} ({age:.0f} s old, left by a killed build)",
+                      stacklevel=3)
+        lock.unlink(missing_ok=True)
+
+
 def _build() -> Any:
     from torch.utils import cpp_extension
 
@@ -67,6 +85,7 @@ def _build() -> Any:
         import ninja
 
         os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
+    _clear_stale_lock(Path(cpp_extension._get_build_directory(_name(), verbose=False)) / "lock")
     cpp_extension.load(name=_name(), sources=[str(SOURCE)], is_python_module=False, verbose=False,
                        extra_cflags=FLAGS, extra_ldflags=["-fopenmp"])
     return torch.ops.trajkit

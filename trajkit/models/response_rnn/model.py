@@ -105,8 +105,9 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
                         vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
-                        ) -> torch.Tensor:
-    """Training loss: each step t of the window predicts step t+1 from the true positions up to t (teacher forcing).
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Training loss terms (sum, count): each step t of the window predicts step t+1 from the true positions up to t
+    (teacher forcing).
 
     NLL of positions (RRNN-Pos) or of displacements weighted by alpha = 1 above `slow_speed` m/s and `slow_weight`
     below (RRNN-Vel); only agents present in at least 50% of the observed steps count.
@@ -129,7 +130,7 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
         weight = torch.where(speed > slow_speed, 1.0, slow_weight) * valid
     else:
         weight = valid.to(p.dtype)
-    return (nll * weight).sum() / valid.sum().clamp(min=1)
+    return (nll * weight).sum(), valid.sum()
 
 
 # --- the zoo models ------------------------------------------------------------------------------------------
@@ -221,8 +222,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
                 "vscale": motion / self.std_t,
                 "zero_robot": bool(self.config["zero_robot"])}
 
-    def loss(self, batch: Batch) -> torch.Tensor:
-        """Teacher-forced NLL over every step of the window (see teacher_forced_loss)."""
+    def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Teacher-forced NLL over every step of the window (see teacher_forced_loss): (sum, count)."""
         return teacher_forced_loss(self.net, batch, **self._args(), slow_speed=float(self.config["slow_speed"]),
                                    slow_weight=float(self.config["slow_weight"]))
 
@@ -266,6 +267,12 @@ class RRNNVelNoRobot(RRNNVel):
     plan nor its presence is seen; zoo/rrnn_vel_norobot.toml), trained and evaluated the same way, to measure what
     knowing the robot's plan is worth."""
 
-    display_name = "RRNN-Vel (robot input zeroed)"
+    display_name = "RRNN-Vel (no robot input)"
     reads_robot_plan = False  # it has no edge to the robot: a planned path cannot change its output
     default_config: ClassVar[dict[str, Any]] = {**RRNNVel.default_config, "zero_robot": True}
+
+    def __init__(self, config: dict[str, Any] | None = None):
+        super().__init__(config)
+        if not self.config["zero_robot"]:
+            raise TrajkitError(f"model {self.name!r} is the ablation without the robot: zero_robot must stay true "
+                               "(use rrnn_vel for the model with it)")
