@@ -1,25 +1,26 @@
 #!/usr/bin/env bash
 # The real-data results of docs/results.md (issue 11): DUT and CITR with the robot-input ablation, and the ETH/UCY
-# leave-one-out benchmark. Each bench caches its trained models under its --out, so an interrupted run resumes.
+# leave-one-out benchmark. Each bench caches its trained models under its --out, so an interrupted run resumes
+# (with the same code: the cache key hashes the package).
 # Usage: bash bench/real_data_results.sh [citr|dut|eth_ucy|all]   (tables from `make citr-parquet dut-parquet
-# eth-ucy-parquet`, in out/). The budgets below are what this project's 2-core CPU machine affords; say so when
-# quoting the numbers.
+# eth-ucy-parquet`, in out/). The budgets below are what this project's 2-core CPU machine afforded in one session
+# (three runs side by side, one torch thread each); larger budgets are the same commands with other numbers.
 set -euo pipefail
 BIN=${BIN:-.venv/bin}
 OUT=${OUT:-out}
 what=${1:-all}
 run() { echo "+ $*"; "$@"; }
 if [[ $what == citr || $what == all ]]; then
-  run "$BIN/trajkit" bench --data "$OUT/citr" --models all --horizons 8,12,20 --epochs 6 --max-train-windows 1500 \
-    --max-test-windows 400 --k 20 --out "$OUT/results/citr"
+  run "$BIN/trajkit" bench --data "$OUT/citr" --models all --horizons 8,12,20 --epochs 4 --max-train-windows 1000 \
+    --max-val-windows 300 --max-test-windows 300 --k 20 --out "$OUT/results/citr"
 fi
 if [[ $what == dut || $what == all ]]; then
   # DUT windows hold 35-70 pedestrians: a full graph is 1000-5000 edges per step, so the graph models train at
   # about 2 windows/s here; one horizon, a small budget, no sampling
-  run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 12 --epochs 3 --max-train-windows 400 \
-    --max-test-windows 300 --k 0 --out "$OUT/results/dut"
+  run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 12 --epochs 3 --max-train-windows 300 \
+    --max-val-windows 150 --max-test-windows 200 --k 0 --out "$OUT/results/dut"
 fi
 if [[ $what == eth_ucy || $what == all ]]; then
   run "$BIN/trajkit" bench --data "$OUT/eth_ucy" --models ctrv,red,slstm,rrnn_vel --protocol leave-one-out \
-    --obs 8 --pred 12 --epochs 6 --max-train-windows 2000 --k 20 --out "$OUT/results/eth_ucy"
+    --obs 8 --pred 12 --epochs 4 --max-train-windows 1000 --max-val-windows 300 --k 20 --out "$OUT/results/eth_ucy"
 fi

@@ -246,20 +246,22 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--epochs", type=int, default=None, help="Override every model's training epochs.")
 @click.option("--max-train-windows", type=int, default=None, help="Override every model's training-window cap.")
+@click.option("--max-val-windows", type=click.IntRange(min=1), default=None,
+              help="Override every model's validation-window cap (a seeded draw).")
 @click.option("--max-test-windows", type=click.IntRange(min=1), default=None,
               help="Score a seeded draw of at most this many test windows per horizon (default: all; --quick: 128).")
 @click.option("--k", type=click.IntRange(min=0), default=20, show_default=True,
               help="Samples per window for best-of-k (0: skip minADE/minFDE).")
 def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
               cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None,
-              max_test_windows: int | None, k: int) -> None:
+              max_val_windows: int | None, max_test_windows: int | None, k: int) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
     from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
     cfg = BenchConfig(data=data, models=parse_models(models_spec),
                       horizons=parse_horizons(horizons, any_length=obs is not None), quick=quick, out=out, cache=cache,
                       seed=seed, device=device, epochs=epochs, max_train_windows=max_train_windows, obs=obs,
-                      protocol=protocol, max_test_windows=max_test_windows, k=k)
+                      protocol=protocol, max_val_windows=max_val_windows, max_test_windows=max_test_windows, k=k)
     report = run_bench(cfg)
     click.echo(report["markdown"])
     click.echo(timings_markdown(report["timings"]))

@@ -50,6 +50,7 @@ class BenchConfig:
     device: str = "cpu"
     epochs: int | None = None
     max_train_windows: int | None = None
+    max_val_windows: int | None = None
     obs: int | None = None  # observed steps; None: the paper's pairing of each horizon (HORIZONS)
     protocol: str = "folds"  # one of protocols.PROTOCOLS
     max_test_windows: int | None = None  # a seeded draw of at most this many test windows (per fold and horizon)
@@ -128,7 +129,7 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     splits = fold.splits
     sections = registry.load_config(name)
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
-                            max_train_windows=cfg.max_train_windows)
+                            max_train_windows=cfg.max_train_windows, max_val_windows=cfg.max_val_windows)
     spec = asdict(splits.train.spec)
     cls = registry.get(name)
     # the config with every default filled in
@@ -202,7 +203,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     table = table1(overall, cfg.models, cfg.horizons)
     report = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
               "folds": folds_used, "quick": cfg.quick, "epochs": cfg.epochs,
-              "max_train_windows": cfg.max_train_windows, "max_test_windows": cfg.max_test_windows, "k": cfg.k,
+              "max_train_windows": cfg.max_train_windows, "max_val_windows": cfg.max_val_windows,
+              "max_test_windows": cfg.max_test_windows, "k": cfg.k,
               "models": cfg.models, "obs": cfg.obs,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table)
