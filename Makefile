@@ -72,6 +72,11 @@ eth-ucy-parquet: setup
 	@test -n "$(ETH_UCY_ROOT)" || { echo "set ETH_UCY_ROOT=/path/to/eth_ucy (the folder holding eth/ and ucy/)"; exit 2; }
 	$(BIN)/trajkit run eth_ucy --root $(ETH_UCY_ROOT) --out $(OUT)/eth_ucy
 
+# --- the real-data tables of docs/results.md (DUT, CITR with the ablation; ETH/UCY leave-one-out); hours on 2 cores ---
+.PHONY: real-data-results
+real-data-results: dut-parquet citr-parquet eth-ucy-parquet
+	BIN=$(BIN) OUT=$(OUT) bash bench/real_data_results.sh all
+
 # --- model zoo ---
 .PHONY: bench-zoo
 bench-zoo: setup
