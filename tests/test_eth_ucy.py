@@ -184,6 +184,8 @@ def test_generated_scenes_of_each_format(tmp_path):
     ("eth/seq_x", "obsmat.txt", _obsmat() + ["   8.0000000e+02   1.0 0 0 0 0 0 0"],
      "obsmat.txt:13: id 1: frame 800 is 2 frames after its annotation at line 7, not a multiple of the step"),
     ("ucy/crowds77", "crowds_77.txt", ["0 1 0.0 1.0", "10 1 x 1.0"], "crowds_77.txt:2: non-numeric x 'x'"),
+    ("eth/seq_x", "obsmat.txt", _obsmat() + [f"   {f:.7e}   3.0 1.0 0 2.0 0 0 0" for f in (783, 789, 795)],
+     "obsmat.txt: annotations on frame phase 0 (frames 780-810) and phase 3 (frames 783-795) overlap in time"),
 ])
 def test_bad_files_are_named_with_the_line(tmp_path, folder, name, lines, fragment):
     root = tmp_path / "eu"

@@ -180,6 +180,13 @@ def _clock(fo: np.ndarray, io_: np.ndarray, same: np.ndarray, d: np.ndarray, giv
         step = given
         if (dp % step).any():
             raise off_grid(step, f"the spec's frame_step {step}")
+    phase = fo % step
+    if len(np.unique(phase)) > 1:  # slots are per phase: phases sharing a stretch of time would shift people apart
+        spans = sorted((int(fo[phase == q].min()), int(fo[phase == q].max()), int(q)) for q in np.unique(phase))
+        for (a0, a1, qa), (b0, b1, qb) in zip(spans, spans[1:], strict=False):
+            if b0 <= a1:
+                raise TrajkitError(f"{path}: annotations on frame phase {qa} (frames {a0}-{a1}) and phase {qb} "
+                                   f"(frames {b0}-{b1}) overlap in time: their 0.4 s slots would not be one clock")
     k = (fo + step // 2) // step
     t = k / (1.0 / period)  # k / 2.5: bit for bit the grid's own times
     shift = np.abs(t - fo * (period / step))
@@ -228,7 +235,8 @@ def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, tra
     s, period, fps = rs.of(scene)
     p = str(path)
     if path.name == "annotation.vsp":
-        assert transform is not None
+        if transform is None:
+            raise TrajkitError(f"{p}: a UCY spline file needs a pixel -> world transform ([transform] in the spec)")
         sp = ucy_vsp.parse_vsp(raw, p)
         if sp.n_splines == 0:
             raise TrajkitError(f"{p}: no splines")
