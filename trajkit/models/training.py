@@ -65,7 +65,7 @@ class TrainConfig:
     device: str = "cpu"
     max_train_windows: int | None = None
     max_val_windows: int | None = None
-    max_edges: int = 60000  # a batch whose graphs hold more edges is split into passes, gradients accumulated
+    max_edges: int = 20000  # a batch whose graphs hold more edges is split into passes (about 5 KB per edge-step)
     out_dir: str | None = None
     resume: bool = False
 
