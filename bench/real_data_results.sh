@@ -17,8 +17,8 @@ fi
 if [[ $what == dut || $what == all ]]; then
   # DUT windows hold 35-70 pedestrians: a full graph is 1000-5000 edges per step, so the graph models train at
   # about 2 windows/s here; one horizon, a small budget, no sampling
-  run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 12 --epochs 3 --max-train-windows 300 \
-    --max-val-windows 150 --max-test-windows 200 --k 0 --out "$OUT/results/dut"
+  run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 12 --epochs 2 --max-train-windows 300 \
+    --max-val-windows 100 --max-test-windows 200 --k 0 --out "$OUT/results/dut"
 fi
 if [[ $what == eth_ucy || $what == all ]]; then
   run "$BIN/trajkit" bench --data "$OUT/eth_ucy" --models ctrv,red,slstm,rrnn_vel --protocol leave-one-out \
