@@ -2,7 +2,7 @@
 # The real-data results of docs/results.md (issue 11): DUT and CITR with the robot-input ablation, and the ETH/UCY
 # leave-one-out benchmark. Each bench caches its trained models under its --out, so an interrupted run resumes
 # (with the same code: the cache key hashes the package).
-# Usage: bash bench/real_data_results.sh [citr|dut|eth_ucy|all]   (tables from `make citr-parquet dut-parquet
+# Usage: bash bench/real_data_results.sh [citr|citr_long|dut|eth_ucy|all]   (tables from `make citr-parquet dut-parquet
 # eth-ucy-parquet`, in out/). The budgets below are what this project's 2-core CPU machine afforded in one session
 # (three runs side by side, one torch thread each); larger budgets are the same commands with other numbers.
 set -euo pipefail
@@ -13,6 +13,11 @@ run() { echo "+ $*"; "$@"; }
 if [[ $what == citr || $what == all ]]; then
   run "$BIN/trajkit" bench --data "$OUT/citr" --models all --horizons 8,12,20 --epochs 4 --max-train-windows 1000 \
     --max-val-windows 300 --max-test-windows 300 --k 20 --out "$OUT/results/citr"
+fi
+if [[ $what == citr_long || $what == all ]]; then
+  # the ablation pair alone, longer: does knowing the cart help once RRNN-Vel has trained for longer?
+  run "$BIN/trajkit" bench --data "$OUT/citr" --models rrnn_vel,rrnn_vel_norobot --horizons 12 --epochs 10 \
+    --max-train-windows 2000 --max-val-windows 300 --max-test-windows 300 --k 20 --out "$OUT/results/citr_long"
 fi
 if [[ $what == dut || $what == all ]]; then
   # DUT windows hold 35-70 pedestrians: a full graph is 1000-5000 edges per step, so the graph models train at
