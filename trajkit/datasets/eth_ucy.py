@@ -101,19 +101,10 @@ def _scan(raw: bytes, path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np
         tok = line.split()
         if not tok:
             continue
-        if len(tok) != len(names):
-            raise BadLineError(path, lineno, f"expected {len(names)} fields ({' '.join(names)}), got {len(tok)}")
-        row = []
-        for name, s in zip(names, tok, strict=True):
-            try:
-                f = float(s)
-            except ValueError:
-                raise BadLineError(path, lineno, f"non-numeric {name} {s!r}") from None
-            if not np.isfinite(f):
-                raise BadLineError(path, lineno, f"non-finite {name} {s!r}")
+        row = ucy_vsp.numeric_fields(path, lineno, tok, names)
+        for name, s, f in zip(names, tok, row, strict=True):
             if name in ("frame", "id") and (f != int(f) or not 0 <= f < 2**31):
                 raise BadLineError(path, lineno, f"{name} {s!r} is not an integer in 0 .. 2^31-1")
-            row.append(f)
         vals.append(row)
         lines.append(lineno)
     if not vals:

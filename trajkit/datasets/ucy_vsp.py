@@ -91,12 +91,13 @@ def _count(path: str, lineno: int, tok: list[str], what: str, least: int) -> int
     return int(n)
 
 
-def _point(path: str, lineno: int, tok: list[str]) -> tuple[float, float, float]:
-    """One control point line's x, y and frame (gaze checked, not kept)."""
-    if len(tok) != len(FIELDS):
-        raise BadLineError(path, lineno, f"expected {len(FIELDS)} fields ({' '.join(FIELDS)}), got {len(tok)}")
+def numeric_fields(path: str, lineno: int, tok: list[str], names: tuple[str, ...]) -> list[float]:
+    """The fields `tok` of one whitespace-separated line as floats, one per name; a wrong count or a non-numeric
+    or non-finite field is a BadLineError naming the file, line and field (the ETH/UCY text formats share it)."""
+    if len(tok) != len(names):
+        raise BadLineError(path, lineno, f"expected {len(names)} fields ({' '.join(names)}), got {len(tok)}")
     vals = []
-    for name, s in zip(FIELDS, tok, strict=True):
+    for name, s in zip(names, tok, strict=True):
         try:
             f = float(s)
         except ValueError:
@@ -104,6 +105,12 @@ def _point(path: str, lineno: int, tok: list[str]) -> tuple[float, float, float]
         if not np.isfinite(f):
             raise BadLineError(path, lineno, f"non-finite {name} {s!r}")
         vals.append(f)
+    return vals
+
+
+def _point(path: str, lineno: int, tok: list[str]) -> tuple[float, float, float]:
+    """One control point line's x, y and frame (gaze checked, not kept)."""
+    vals = numeric_fields(path, lineno, tok, FIELDS)
     if vals[2] != int(vals[2]) or vals[2] < 0:
         raise BadLineError(path, lineno, f"frame {tok[2]!r} is not a video frame number (an integer >= 0)")
     return vals[0], vals[1], vals[2]
