@@ -39,7 +39,8 @@ def choose_controlled(wid: np.ndarray, step: np.ndarray, agent: np.ndarray, ctrl
                        b: int, obs: int) -> np.ndarray:
     """[b] agent code of each window's controlled agent (the robot input; -1 where none): of the controlled agents
     present at the last observed step, the one nearest to any other agent present there (ties: the lowest code);
-    in a window with none there, the lowest code present at any step. Decided by the past alone."""
+    in a window with none there, the lowest code present at any step (its future is its plan, known by design; no
+    pedestrian's future is read)."""
     chosen = np.full(b, np.iinfo(np.int64).max)
     np.minimum.at(chosen, wid[ctrl], agent[ctrl])
     last = step == obs - 1
