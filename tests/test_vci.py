@@ -125,16 +125,23 @@ median 0.014 m, 99th percentile 0.048 m, max 0.45 m (pedestrians; vehicles media
 99th percentile 0.053 m, max 0.095 m."""
 
 
+def _raw_and_filtered(name, root, scenes, tmp_path):
+    """Run the raw-source spec and the packaged (filtered) spec on the same clips; assert they agree within
+    RAW_TOLERANCE_M; return (raw spec path, raw table, filtered table, the matched rows)."""
+    spec = _raw_spec(tmp_path, name)
+    assert _run("run", spec, "--root", root, "--scenes", scenes, "--out", tmp_path / "raw").exit_code == 0
+    assert _run("run", name, "--root", root, "--scenes", scenes, "--out", tmp_path / "f").exit_code == 0
+    raw, filtered = read_table(tmp_path / "raw" / f"{name}.parquet"), read_table(tmp_path / "f" / f"{name}.parquet")
+    d, m = _agreement(filtered, raw)
+    assert np.median(d) < RAW_TOLERANCE_M["median"] and np.quantile(d, 0.99) < RAW_TOLERANCE_M["p99"], d.max()
+    return spec, raw, filtered, m
+
+
 def test_raw_dut_pixels_become_the_filtered_metres(dut_root, tmp_path):
     if not (dut_root / "trajectories").is_dir() or not (dut_root / "ratios").is_dir():
         pytest.skip("no raw DUT files")
     scenes = "intersection_01,roundabout_08"
-    spec = _raw_spec(tmp_path, "dut")
-    assert _run("run", spec, "--root", dut_root, "--scenes", scenes, "--out", tmp_path / "raw").exit_code == 0
-    assert _run("run", "dut", "--root", dut_root, "--scenes", scenes, "--out", tmp_path / "f").exit_code == 0
-    raw, filtered = read_table(tmp_path / "raw" / "dut.parquet"), read_table(tmp_path / "f" / "dut.parquet")
-    d, m = _agreement(filtered, raw)
-    assert np.median(d) < RAW_TOLERANCE_M["median"] and np.quantile(d, 0.99) < RAW_TOLERANCE_M["p99"], d.max()
+    spec, raw, filtered, m = _raw_and_filtered("dut", dut_root, scenes, tmp_path)
     assert m["controlled_r"].any() and (m["controlled_r"] == m["controlled_f"]).all()
     assert raw.meta["reader"]["source"] == "raw" and "source" not in filtered.meta["reader"]
     assert {s["path"] for s in raw.meta["sources"]} == {f"trajectories/{c}_traj_{k}.csv" for c in scenes.split(",")
@@ -152,12 +159,7 @@ def test_raw_citr_per_agent_files_match_the_filtered(citr_root, tmp_path):
     if not (citr_root / "trajectories").is_dir():
         pytest.skip("no raw CITR files")
     scenes = "front_interaction_01,unidirection_no_vehicle_01"
-    spec = _raw_spec(tmp_path, "citr")
-    assert _run("run", spec, "--root", citr_root, "--scenes", scenes, "--out", tmp_path / "raw").exit_code == 0
-    assert _run("run", "citr", "--root", citr_root, "--scenes", scenes, "--out", tmp_path / "f").exit_code == 0
-    raw, filtered = read_table(tmp_path / "raw" / "citr.parquet"), read_table(tmp_path / "f" / "citr.parquet")
-    d, _ = _agreement(filtered, raw)
-    assert np.median(d) < RAW_TOLERANCE_M["median"] and np.quantile(d, 0.99) < RAW_TOLERANCE_M["p99"], d.max()
+    _, raw, filtered, _ = _raw_and_filtered("citr", citr_root, scenes, tmp_path)
     folders = {p.name: p for p in (citr_root / "trajectories").glob("*/*")}
     per_agent = sorted(str(p.relative_to(citr_root)) for s in scenes.split(",") for p in folders[s].glob("[pv]*.csv"))
     assert sorted(s["path"] for s in raw.meta["sources"]) == per_agent

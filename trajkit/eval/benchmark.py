@@ -57,12 +57,10 @@ class BenchConfig:
 
     def window_spec(self, pred: int) -> WindowSpec:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
-        within = self.protocol == "folds"
-        full = self.protocol == "leave-one-out"  # the benchmark scores people present at all obs + pred steps
-        if self.obs is None:
-            return WindowSpec(HORIZONS[spec_for_horizon(pred).pred_len], pred, within_fold=within,
-                              full_presence=full)
-        spec = WindowSpec(self.obs, pred, within_fold=within, full_presence=full)
+        obs = self.obs if self.obs is not None else spec_for_horizon(pred).obs_len
+        # leave-one-out holds out whole scenes, and the benchmark scores people present at all obs + pred steps
+        spec = WindowSpec(obs, pred, within_fold=self.protocol == "folds",
+                          full_presence=self.protocol == "leave-one-out")
         spec.check()
         return spec
 

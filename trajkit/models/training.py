@@ -131,11 +131,12 @@ def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: in
                     (part_sum / part_n.clamp(min=1) if len(parts) == 1 else part_sum).backward()
                 loss_sum += float(part_sum.detach())
                 loss_count += float(part_n)
-            loss_value = loss_sum / max(loss_count, 1.0)
+            loss_count = max(loss_count, 1.0)
+            loss_value = loss_sum / loss_count
             if training and len(parts) > 1:
                 for p in model.net.parameters():
                     if p.grad is not None:
-                        p.grad /= max(loss_count, 1.0)
+                        p.grad /= loss_count
             if training:
                 torch.nn.utils.clip_grad_norm_(model.net.parameters(), cfg.clip_norm)
                 opt.step()
