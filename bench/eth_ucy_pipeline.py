@@ -2,9 +2,10 @@
 
 Baseline: pandas.read_csv (C parser, whitespace separated, no header) of every file the reader reads (each scene's
 obsmat.txt or annotation.vsp; a vsp line's comment words are parsed as further columns), nothing else. Reader:
-`EthUcyReader.read` on every scene (read, hash, parse and check, densify the splines to every video frame, pixels
--> metres). Pipeline: reader -> 2.5 Hz -> folds -> standardise -> validated zstd Parquet (`trajkit run eth_ucy`).
-Prints the best wall times and the ratios to the baseline (target: reader <= 1.5x). Not a timed test.
+`EthUcyReader.read` on every scene as the pipeline calls it (read, hash, parse and check, sample the splines at the
+2.5 Hz grid's points, pixels -> metres). Pipeline: reader -> 2.5 Hz -> folds -> standardise -> validated zstd Parquet
+(`trajkit run eth_ucy`). Prints the best wall times and the ratios to the baseline (target: reader <= 1.5x). Not a timed
+test.
 
     python bench/eth_ucy_pipeline.py [--root DIR] [--repeat 5]
 """
@@ -53,7 +54,7 @@ def main() -> None:
     rows = baseline(files)
 
     def read() -> None:
-        spec.reader.read(root, scenes, spec.settings, spec.path)
+        spec.reader.read(root, scenes, spec.settings, spec.path, stages=spec.stages)
 
     with tempfile.TemporaryDirectory() as tmp:
         run_pipeline("eth_ucy", root, tmp)  # warm-up (imports, caches)

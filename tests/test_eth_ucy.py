@@ -125,6 +125,51 @@ def test_fast_and_line_by_line_parses_agree(eth_ucy_root):
     np.testing.assert_array_equal(fast_rows, eth_ucy._scan(raw, "o", eth_ucy.OBSMAT)[0])
 
 
+def _dense_then_resampled(sp, hz):
+    from trajkit.datasets import ucy_vsp
+    from trajkit.table.resampling import resample_arrays
+
+    ids, frame, u, v = ucy_vsp.densify(sp)
+    key, k, vals, _, _ = resample_arrays(ids, frame / 25.0, np.c_[u, v], hz=hz, max_gap_s=1.0)
+    return key, k, vals
+
+
+@pytest.mark.parametrize("hz", [2.5, 15.0, 7.0])
+def test_splines_sampled_at_the_grid_equal_densified_then_resampled(eth_ucy_root, hz):
+    """The reader samples splines at the grid's points only: the same rows as every video frame resampled."""
+    from trajkit.datasets import ucy_vsp
+
+    for raw in ((eth_ucy_root / "ucy" / "zara03" / "annotation.vsp").read_bytes(),
+                ("\n".join(VSP) + "\n").encode()):
+        sp = ucy_vsp.parse_vsp(raw, "x.vsp")
+        key, k, vals = _dense_then_resampled(sp, hz)
+        ids, k2, u2, v2 = ucy_vsp.sample_grid(sp, 25.0 / hz)
+        np.testing.assert_array_equal(ids, key)
+        np.testing.assert_array_equal(k2, k)
+        np.testing.assert_allclose(np.c_[u2, v2], vals, rtol=0, atol=1e-9)
+
+
+def test_a_grid_coarser_than_max_gap_samples_every_video_frame(tmp_path):
+    """At 0.5 Hz with max_gap_s 1 s, a spline sampled at the grid's points (2 s apart) would be cut at every one:
+    the reader then gives every video frame and the stages resample. Same rows as sampling at the grid."""
+    root = tmp_path / "eu"
+    _write(root / "ucy" / "zara77" / "annotation.vsp", VSP)
+    text = (ROOT / "pipelines" / "eth_ucy.toml").read_text().replace("hz = 2.5 ", "hz = 0.5 ")
+    tables = []
+    for gap in ("1.0", "3.0"):
+        (tmp_path / "slow.toml").write_text(text.replace("max_gap_s = 1.0 ", f"max_gap_s = {gap} "))
+        r = _run("run", tmp_path / "slow.toml", "--root", root, "--out", tmp_path / gap)
+        assert r.exit_code == 0, r.output
+        tables.append(read_table(tmp_path / gap / "eth_ucy.parquet"))
+    dense, grid = (t.meta["reader"]["scenes"]["zara77"] for t in tables)
+    assert dense["sampled"] == "at every video frame" and dense["samples"] == 61 + 41 + 21
+    assert grid["sampled"].startswith("at the 0.5 Hz grid") and grid["samples"] == 3
+    for c in ("agent_id", "frame"):
+        np.testing.assert_array_equal(tables[0].df[c], tables[1].df[c])
+    np.testing.assert_allclose(tables[0].df[["x", "y"]], tables[1].df[["x", "y"]], rtol=0, atol=1e-12)
+    assert list(tables[0].df["frame"]) == [0, 1, 1]  # spline 1 at video frames 0 and 50, spline 2 at 50
+
+
 # --- generated files ----------------------------------------------------------------------------------------------
 
 VSP = ["3 - the number of splines",

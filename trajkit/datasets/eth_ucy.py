@@ -6,7 +6,8 @@ and any other a user has: zara01, students03, ...); a name must be unique across
 from ONE file, chosen in this order:
 
 1. `annotation.vsp` (UCY splines, trajkit.datasets.ucy_vsp): pixels with (0, 0) at the frame centre, 25 fps video
-   frames, densified to every video frame (people move linearly between control points), then pixels -> world
+   frames; people move linearly between control points, so each spline is sampled at the table's grid points
+   (at every video frame where the grid step exceeds [stages] max_gap_s), then pixels -> world
    metres through the spec's `[transform]` (the shared trajkit.datasets.geometry code; the spec's matrices are
    fitted to the benchmark's own files by bench/fit_ucy_transform.py). t = frame / video_fps.
 2. `obsmat.txt` (ETH): `frame id pos_x pos_z pos_y v_x v_z v_y`, world metres; x = pos_x, y = pos_y.
@@ -53,6 +54,7 @@ from trajkit.datasets import ucy_vsp
 from trajkit.datasets.geometry import PixelToWorld, TransformResolver, TransformSpec
 from trajkit.datasets.registry import DatasetReader, ReadResult, SourceFile, read_bytes, register_reader
 from trajkit.table.schema import AGENT_TYPES
+from trajkit.table.stages import StageSettings
 
 GROUPS = ("eth", "ucy")
 """The folders under the root whose sub-folders are scenes."""
@@ -218,9 +220,12 @@ def _tracks(a: np.ndarray, raw: bytes, path: str, names: tuple[str, ...], xy: tu
                           "agents": int(1 + np.count_nonzero(~same))}
 
 
-def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, transform: PixelToWorld | None
-               ) -> Scene:
-    """One scene from its file (the kind by its name, see the module docstring)."""
+def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, transform: PixelToWorld | None,
+               grid: tuple[float, float] | None = None) -> Scene:
+    """One scene from its file (the kind by its name, see the module docstring). `grid` = (hz, max_gap_s) of the
+    table: splines are then sampled at the grid's points only (the same positions, see ucy_vsp.sample_grid),
+    unless its step is longer than max_gap_s (the stages would cut every track there): then at every video
+    frame."""
     raw = read_bytes(path)
     source = SourceFile.of(path, raw, root).record()
     s, period, fps = rs.of(scene)
@@ -231,16 +236,28 @@ def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, tra
         sp = ucy_vsp.parse_vsp(raw, p)
         if sp.n_splines == 0:
             raise TrajkitError(f"{p}: no splines")
+        on_grid = grid is not None and 1.0 / grid[0] <= grid[1]
+        if on_grid:
+            hz = grid[0]  # type: ignore[index]
+
+            def sample(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                ids, k, x, y = ucy_vsp.sample_grid(sp, fps / hz, u, v)
+                return ids, k / hz, x, y
+            sampled = f"at the {hz:g} Hz grid's points, video frames k * {fps / hz:g}"
+        else:
+            def sample(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                ids, frame, x, y = ucy_vsp.densify(sp, u, v)
+                return ids, frame / fps, x, y
+            sampled = "at every video frame"
         m = transform.matrix
         if m[2, 0] == 0.0 and m[2, 1] == 0.0:  # affine: map the control points, then interpolate in metres
-            ids, frame, x, y = ucy_vsp.densify(sp, *transform.apply(sp.u, sp.v))
+            ids, t, x, y = sample(*transform.apply(sp.u, sp.v))
         else:  # a homography bends straight lines' timing: interpolate in pixels, as the format says
-            ids, frame, u, v = ucy_vsp.densify(sp)
+            ids, t, u, v = sample(sp.u, sp.v)
             x, y = transform.apply(u, v)
         info = {"format": "vsp", "lines": sp.lines, "splines": sp.n_splines, "control_points": len(sp),
-                "video_fps": fps, "time": f"t = frame / {fps:g}"}
-        return Scene(ids, frame / fps, x, y, {**source, "format": "vsp"},
-                     {**info, "agents": sp.n_splines, "samples": len(ids)})
+                "video_fps": fps, "time": f"t = frame / {fps:g}", "sampled": sampled}
+        return Scene(ids, t, x, y, {**source, "format": "vsp"}, {**info, "agents": sp.n_splines, "samples": len(ids)})
     kind, names, xy = ("obsmat", OBSMAT, ("pos_x", "pos_y")) if path.name == "obsmat.txt" else \
         ("world_txt", WORLD_TXT, ("x", "y"))
     a = read_numeric(raw, p, names)
@@ -319,8 +336,10 @@ class EthUcyReader(DatasetReader):
                 return f
         return Path(root) / "{eth,ucy}" / scene  # not a file: select_scenes reports it missing
 
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
-        """Parse the scenes on all cores (pandas' parser and hashlib release the GIL), in scene order."""
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
+             stages: StageSettings | None = None) -> ReadResult:
+        """Parse the scenes on all cores (pandas' parser and hashlib release the GIL), in scene order; UCY splines
+        are sampled at the grid of `stages` when given (see read_scene)."""
         root = Path(root)
         rs: EthUcyReaderSettings = settings["reader"]
         spec: TransformSpec = settings["transform"]
@@ -331,10 +350,11 @@ class EthUcyReader(DatasetReader):
                                "[transform] (a 3x3 matrix, a matrix file or correspondences)")
         resolver = TransformResolver(spec, root, spec_path.parent, str(spec_path))
         transforms = {s: resolver.get(s) for s in pixel}  # fail early, before parsing anything
+        grid = None if stages is None else (stages.hz, stages.max_gap_s)
 
         def one(scene: str) -> Scene:
             try:
-                return read_scene(scene, files[scene], root, rs, transforms.get(scene))
+                return read_scene(scene, files[scene], root, rs, transforms.get(scene), grid)
             except BadLineError:
                 raise  # already names the file and line
             except TrajkitError as e:
@@ -372,6 +392,7 @@ class EthUcyReader(DatasetReader):
         for scene, info in meta["reader"]["scenes"].items():
             rec = meta["transforms"][scene]
             how = f"{info['format']}, {info['time']}, {info['agents']} people, {info['samples']} samples"
+            how += f", sampled {info['sampled']}" if "sampled" in info else ""
             if rec["method"] != "world":
                 how += f", pixels -> metres by {rec['method']}"
                 fit = (rec.get("provenance") or {}).get("fit_rms_m")

@@ -10,10 +10,13 @@ import pkgutil
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from trajkit.core.errors import TrajkitError
 from trajkit.core.registry import Registry
+
+if TYPE_CHECKING:
+    from trajkit.table.stages import StageSettings
 
 
 def read_bytes(path: Path) -> bytes:
@@ -77,9 +80,12 @@ class DatasetReader(ABC):
         """The raw file of `scene` under `root` (an error for a malformed scene name)."""
 
     @abstractmethod
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
+             stages: StageSettings | None = None) -> ReadResult:
         """World-frame tracks of `scenes` (all present) with the typed `settings` of `sections` (from the spec at
-        `spec_path`, against which relative paths in it are resolved and which errors name)."""
+        `spec_path`, against which relative paths in it are resolved and which errors name). `stages`, the spec's
+        stage settings, lets a reader of continuous-time annotation (UCY splines) sample it at the table's grid
+        instead of at its source rate; readers of samples ignore it."""
 
     def summary(self, meta: dict[str, Any]) -> list[str]:
         """Lines `trajkit run` prints after writing a table of this reader (default: none)."""

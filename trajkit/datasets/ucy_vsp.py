@@ -1,19 +1,18 @@
-"""The UCY spline annotation format (`annotation.vsp` of crowds-by-example, Lerner et al. 2007), and its
-densification into per-person samples.
+"""The UCY spline annotation format (`annotation.vsp` of crowds-by-example, Lerner et al. 2007), and its sampling into
+per-person positions.
 
-Layout: the first line gives the number of splines; each spline is a line giving its number of control points,
-then one `x y frame gaze` line per control point. Anything from ` - ` on is a comment
-(`9 - Num of control points`, `247.0 17.0 0 101.5 - (2D point, m_id)`). Blank lines are ignored. `x, y` are pixels
-with (0, 0) at the centre of the 720x576 frame, y growing upwards (the fitted pixel->world transforms have a
-positive y scale); `frame` is a 25 fps video frame; `gaze` (the head direction, degrees) is not used. Between two
-control points a person moves linearly, so `densify` gives one sample per video frame from the first control
-point to the last. Person ids are the spline's position in the file, from 1 (as in the benchmark's
+Layout: the first line gives the number of splines; each spline is a line giving its number of control points, then one
+`x y frame gaze` line per control point. Anything from ` - ` on is a comment (`9 - Num of control points`, `247.0 17.0 0
+101.5 - (2D point, m_id)`). Blank lines are ignored. `x, y` are pixels with (0, 0) at the centre of the 720x576 frame, y
+growing upwards (the fitted pixel->world transforms have a positive y scale); `frame` is a 25 fps video frame; `gaze`
+(the head direction, degrees) is not used. Between two control points a person moves linearly, so `densify` gives one
+sample per video frame from the first control point to the last, and `sample_grid` the same positions at a grid's points
+only (what the reader uses). Person ids are the spline's position in the file, from 1 (as in the benchmark's
 `students001.txt`).
 
-Clean files take one pandas C parse (the comments cut off as `#` comments); only a refused file is scanned line
-by line, to name the line at fault: a wrong count of control points or splines, a field count other than 4, a
-non-numeric, non-finite or non-integer value, a frame not after the previous control point's.
-"""
+Clean files take one pandas C parse (the comments cut off as `#` comments); only a refused file is scanned line by line,
+to name the line at fault: a wrong count of control points or splines, a field count other than 4, a non-numeric,
+non-finite or non-integer value, a frame not after the previous control point's."""
 
 from __future__ import annotations
 
@@ -199,3 +198,37 @@ def densify(sp: Splines, u: np.ndarray | None = None, v: np.ndarray | None = Non
     frame = np.repeat(sp.frame, own)
     frame += off.astype(np.int64)
     return np.repeat(sp.spline + 1, own), frame, cols[0], cols[1]
+
+
+def sample_grid(sp: Splines, step: float, u: np.ndarray | None = None, v: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each spline at the grid points inside its span, moving linearly between control points: (person id from 1,
+    grid index k, u, v), sorted by person then k. Grid point k lies at video frame k * `step` (step = video fps /
+    grid rate, any positive number). The same positions as `densify` then linear resampling onto the grid, without
+    making the samples in between (a tenth of them at 2.5 Hz): one searchsorted finds each grid point's segment."""
+    u = sp.u if u is None else u
+    v = sp.v if v is None else v
+    n = len(sp)
+    if n == 0 or not step > 0:
+        z = np.zeros(0, np.int64)
+        return z, z, np.zeros(0), np.zeros(0)
+    first = np.r_[True, sp.spline[1:] != sp.spline[:-1]]
+    starts = np.flatnonzero(first)
+    ends = np.r_[starts[1:] - 1, n - 1]
+    f = sp.frame.astype(np.float64)
+    kmin = np.ceil(f[starts] / step - 1e-9).astype(np.int64)
+    kmax = np.floor(f[ends] / step + 1e-9).astype(np.int64)
+    counts = np.maximum(kmax - kmin + 1, 0)
+    seg = np.repeat(np.arange(len(starts)), counts)
+    k = np.arange(int(counts.sum()), dtype=np.int64)
+    k += np.repeat(kmin - (np.cumsum(counts) - counts), counts)
+    q = np.minimum(np.maximum(k * step, f[starts][seg]), f[ends][seg])  # frames (within the span: rounding)
+    c = float(f.max()) + 2.0  # spline-major key, monotone: frames grow within a spline
+    person = sp.spline[starts][seg]
+    prev = np.searchsorted(sp.spline * c + f, person * c + q, side="right") - 1
+    prev = np.clip(prev, starts[seg], ends[seg])
+    nxt = np.minimum(prev + 1, ends[seg])
+    span = f[nxt] - f[prev]
+    alpha = np.divide(q - f[prev], span, out=np.zeros_like(q), where=span > 0)
+    cols = [c_[prev] + alpha * (c_[nxt] - c_[prev]) for c_ in (u, v)]
+    return person + 1, k, cols[0], cols[1]
