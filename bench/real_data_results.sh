@@ -26,7 +26,8 @@ if [[ $what == dut || $what == all ]]; then
     --max-val-windows 100 --max-test-windows 200 --k 0 --out "$OUT/results/dut"
 fi
 if [[ $what == eth_ucy || $what == all ]]; then
-  # RRNN-Vel is left out here: on students01 (up to 60 people at once) it trains at under 1 window/s on this machine
-  run "$BIN/trajkit" bench --data "$OUT/eth_ucy" --models ctrv,red,slstm --protocol leave-one-out \
+  # RRNN-Vel is left out here: on students01 (up to 60 people at once) it trains at under 1 window/s on this machine.
+  # slstm_dispin (displacement input) beside slstm (position input): what the input form does to leave-one-out
+  run "$BIN/trajkit" bench --data "$OUT/eth_ucy" --models ctrv,red,slstm,slstm_dispin --protocol leave-one-out \
     --obs 8 --pred 12 --epochs 4 --max-train-windows 1000 --max-val-windows 300 --k 20 --out "$OUT/results/eth_ucy"
 fi

@@ -1,4 +1,5 @@
-"""Social-LSTM: the vectorised pooling and roll-out equal a per-agent loop, weights round-trip, training learns."""
+"""Social-LSTM: the vectorised pooling and roll-out equal a per-agent loop (position and displacement input), weights
+round-trip, training learns; the displacement-input variant moves with the scene."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import torch
 
 from trajkit.models import registry
 from trajkit.models.gaussian import params_from_raw
-from trajkit.models.social_lstm import SocialLSTM
+from trajkit.models.social_lstm import SocialLSTM, SocialLSTMDisplacement
 from trajkit.sim.scenes import crowd_batch
 
 SMALL = {"hidden": 16, "embed": 8, "social_embed": 8, "grid": 4, "neighbourhood": 4.0}
@@ -42,7 +43,11 @@ def reference(model, batch):
                     if 0 <= cx < g and 0 <= cy < g:
                         social[cx * g + cy] += h[j]
                 soc = torch.relu(net.social(social.reshape(-1)))
-                emb = torch.relu(net.embed((x[i, t] - mean) / std))
+                if net.displacement:  # the displacement since the previous step, 0 after an absence
+                    prev = t > 0 and bool(batch.mask[b, i, t - 1] if t - 1 < obs else batch.mask[b, i, obs - 1])
+                    emb = torch.relu(net.embed((x[i, t] - x[i, t - 1]) / unit if prev else torch.zeros(2)))
+                else:
+                    emb = torch.relu(net.embed((x[i, t] - mean) / std))
                 new[i] = net.cell(torch.cat([emb, soc])[None], (h[i][None], c[i][None]))
             for i, (hh, cc) in new.items():
                 h[i], c[i] = hh[0], cc[0]
@@ -61,9 +66,10 @@ def _batch():
     return b
 
 
-def test_vectorised_equals_per_agent_reference():
+@pytest.mark.parametrize("cls", [SocialLSTM, SocialLSTMDisplacement])
+def test_vectorised_equals_per_agent_reference(cls):
     torch.manual_seed(0)
-    model = SocialLSTM(SMALL)
+    model = cls(SMALL)
     model.stats = {"mean": [0.3, -0.2], "std": [1.5, 2.0]}
     model.extra["motion_std"] = [0.1, 0.2]
     batch = _batch()
@@ -82,6 +88,33 @@ def test_vectorised_equals_per_agent_reference():
             torch.testing.assert_close(pred[b, i, :, 2], sx, atol=1e-5, rtol=1e-5)
             checked += 1
         assert checked >= 6
+
+
+def test_displacement_input_moves_with_the_scene():
+    """Shifting a whole scene shifts the displacement variant's predictions by the same amount (it never sees where
+    the scene is); the position-input SLSTM's depend on where the scene lies."""
+    torch.manual_seed(0)
+    batch = _batch()
+    moved = _batch()
+    shift = torch.tensor([40.0, -25.0])
+    moved.pos = torch.where(moved.mask[..., None], moved.pos + shift, moved.pos)
+    for cls, equal in ((SocialLSTMDisplacement, True), (SocialLSTM, False)):
+        model = cls(SMALL)
+        model.stats = {"mean": [0.3, -0.2], "std": [1.5, 2.0]}
+        model.extra["motion_std"] = [0.1, 0.2]
+        sel = batch.mask[:, :, batch.obs_len - 1]
+        a, b = model.predict(batch).params[sel], model.predict(moved).params[sel]
+        gap = (b[..., :2] - a[..., :2] - shift).abs().max()
+        assert (gap < 1e-3) == equal, (cls.__name__, gap)
+        if equal:
+            torch.testing.assert_close(b[..., 2:], a[..., 2:], atol=1e-4, rtol=1e-4)
+
+
+def test_displacement_variant_refuses_position_input():
+    with pytest.raises(Exception, match="displacement-input variant"):
+        SocialLSTMDisplacement({**SMALL, "input": "position"})
+    with pytest.raises(Exception, match="input must be one of"):
+        SocialLSTM({**SMALL, "input": "velocity"}).build()
 
 
 @pytest.fixture(scope="module")

@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
 from trajkit.models.base import TorchTrajectoryModel, chunked_samples
 from trajkit.models.gaussian import (
@@ -33,6 +34,8 @@ from trajkit.models.kernels.grouped import inference_cached, with_bias_row
 from trajkit.models.motion import displacement_scale
 from trajkit.table.batch import Batch, Prediction, min_target_steps, repeat_batch, slice_batch, window_chunks
 
+INPUTS = ("position", "displacement")
+"""What each step embeds: the standardised position (the paper's S-LSTM, Alahi et al.) or the last displacement."""
 MAX_PAIRS_PER_PASS = 60000
 """Prediction and sampling run in passes of at most about this many agent pairs (the pooling is O(N^2))."""
 
@@ -62,10 +65,14 @@ def grid_cells(pos_m: torch.Tensor, active: torch.Tensor | None, grid: int, exte
 class SocialLSTMNet(nn.Module):
     """Position embedding + social-tensor embedding -> shared LSTM cell -> Gaussian head."""
 
-    def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4, fused: bool = True):
+    def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4, fused: bool = True,
+                 displacement: bool = False):
         super().__init__()
         self.hidden, self.grid = hidden, grid
-        self.fused = fused  # inference on the CPU through the fused C++ roll-out (trajkit.models.kernels.fused)
+        # the embedded input: the standardised position (Alahi et al.), or the last displacement in velocity units
+        self.displacement = displacement
+        # inference on the CPU through the fused C++ roll-out (trajkit.models.kernels.fused; position input only)
+        self.fused = fused and not displacement
         self.embed = nn.Linear(2, embed)
         self.social = nn.Linear(grid * grid * hidden, social_embed)
         self.cell = nn.LSTMCell(embed + social_embed, hidden)
@@ -111,7 +118,9 @@ class SocialLSTMNet(nn.Module):
             sample: bool = False, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """T0 given steps (pos_std/pos_m [B, N, T0, 2], active [B, N, T0]), then `n_roll` steps fed back with the
         predicted means (or draws); outputs are next displacements in velocity units (`unit` [2]: metres per unit;
-        `mean`, `std` [2]: the standardisation, pos_std = (pos_m - mean) / std).
+        `mean`, `std` [2]: the standardisation, pos_std = (pos_m - mean) / std). With displacement input, `pos_std`
+        holds each step's displacement in velocity units instead (`step_inputs`), and the roll-out feeds back the
+        predicted displacement.
         Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
         (metres)."""
         b, n, t0, _ = pos_std.shape
@@ -152,7 +161,7 @@ class SocialLSTMNet(nn.Module):
                 mu = draw(params_from_raw(out), generator, noise[r]) if noise is not None else out[..., :2]
                 x_m = torch.addcmul(x_m, mu, unit)  # metres
                 onehot = grid_cells(x_m, None, self.grid, extent, pairs)
-                emb = torch.relu(torch.nn.functional.linear(x_m, w_m, b_m))
+                emb = torch.relu(self.embed(mu) if self.displacement else torch.nn.functional.linear(x_m, w_m, b_m))
                 h, c = step(emb, onehot, persist, h, c)
                 out = self.head(h).view(b, n, 5)
                 outs.append(out[:, :, None])
@@ -195,15 +204,25 @@ class SocialLSTM(TorchTrajectoryModel):
         "grid": 4,  # G: the pooling grid is G x G cells ...
         "neighbourhood": 4.0,  # ... over this many metres, centred on the agent
         "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
+        "input": "position",  # the embedded input: "position" (standardised, Alahi et al.) or "displacement"
     }
 
     def build(self) -> nn.Module:
         c = self.config
+        if c["input"] not in INPUTS:
+            raise TrajkitError(f"model {self.name!r}: [model] input must be one of {', '.join(INPUTS)}, "
+                               f"got {c['input']!r}")
         return SocialLSTMNet(int(c["hidden"]), int(c["embed"]), int(c["social_embed"]), int(c["grid"]),
-                             fused=bool(c["fused"]))
+                             fused=bool(c["fused"]), displacement=c["input"] == "displacement")
 
-    def _std(self, pos: torch.Tensor) -> torch.Tensor:
-        return (pos - self.mean_t) / self.std_t
+    def _inputs(self, pos: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """What each step embeds [B, N, T, 2]: the standardised position, or the displacement since the previous
+        step in velocity units (0 at an agent's first step and after an absence)."""
+        if self.config["input"] == "position":
+            return (pos - self.mean_t) / self.std_t
+        d = (pos[:, :, 1:] - pos[:, :, :-1]) / self._unit()
+        d = torch.where((mask[:, :, 1:] & mask[:, :, :-1])[..., None], d, torch.zeros_like(d))
+        return torch.cat([torch.zeros_like(pos[:, :, :1]), d], dim=2)
 
     def _unit(self) -> torch.Tensor:
         """Metres per velocity unit (the training windows' per-step displacement RMS)."""
@@ -217,8 +236,8 @@ class SocialLSTM(TorchTrajectoryModel):
         """Teacher-forced NLL of every next displacement of agents present in >= 50% of the observed steps:
         (sum, count)."""
         t = batch.pos.shape[2]
-        pos_std = self._std(batch.pos)
-        raw, _ = self.net.run(pos_std[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
+        inp = self._inputs(batch.pos, batch.mask)
+        raw, _ = self.net.run(inp[:, :, : t - 1], batch.pos[:, :, : t - 1], batch.mask[:, :, : t - 1],
                               float(self.config["neighbourhood"]))
         p = params_from_raw(raw)
         counted = batch.mask[:, :, : batch.obs_len].sum(dim=-1) >= min_target_steps(batch.obs_len)
@@ -232,10 +251,9 @@ class SocialLSTM(TorchTrajectoryModel):
         b, n = batch.types.shape
         pos_m = batch.pos[:, :, :obs]
         mask = batch.mask[:, :, :obs]
-        pos_std = self._std(pos_m)
         last = mask[:, :, -1]
-        raw, fed = self.net.run(pos_std, pos_m, mask, float(self.config["neighbourhood"]), n_roll=pred - 1,
-                                roll_active=last, unit=self._unit(), std=self.std_t, mean=self.mean_t,
+        raw, fed = self.net.run(self._inputs(pos_m, mask), pos_m, mask, float(self.config["neighbourhood"]),
+                                n_roll=pred - 1, roll_active=last, unit=self._unit(), std=self.std_t, mean=self.mean_t,
                                 outputs_from=obs - 1,
                                 sample=sample, generator=generator)
         p = params_from_raw(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
@@ -263,3 +281,18 @@ class SocialLSTM(TorchTrajectoryModel):
         g = torch.Generator().manual_seed(seed)
         return chunked_samples(batch, k, MAX_PAIRS_PER_PASS,
                                lambda sub: self._rollout(repeat_batch(sub, k), sample=True, generator=g)[1])
+
+
+@registry.register("slstm_dispin")
+class SocialLSTMDisplacement(SocialLSTM):
+    """Variant: Social-LSTM embedding each step's displacement instead of its position (as the Trajnet++ S-LSTM
+    does); everything else is SLSTM's (zoo/slstm_dispin.toml, card zoo/slstm_dispin.md)."""
+
+    display_name = "SLSTM (displacement input)"
+    default_config: ClassVar[dict[str, Any]] = {**SocialLSTM.default_config, "input": "displacement", "fused": False}
+
+    def __init__(self, config: dict[str, Any] | None = None):
+        super().__init__(config)
+        if self.config["input"] != "displacement":
+            raise TrajkitError(f"model {self.name!r} is the displacement-input variant: input must stay "
+                               "\"displacement\" (use slstm for the position input)")
