@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# gpu_check: does `--device cuda` work, and how fast is it? (issue 12, "The GPU path, ready")
+#
+# Run from anywhere on a machine with an NVIDIA GPU and torch built with CUDA; it downloads nothing and needs no
+# data (it generates a small deterministic table). It uses the repo's .venv/bin/python when present, else python3
+# (the first whose torch sees a CUDA device; GPU_CHECK_PYTHON=... picks one), and puts the repo root first on
+# PYTHONPATH so that the checked-out trajkit is the one tested.
+#
+#   bench/gpu_check.sh                        # the full check: a few minutes on an H100 (budget: --budget-s 360)
+#   bench/gpu_check.sh --device cpu --windows 64 --val-windows 32 --epochs 1   # dry run of the logic, no GPU
+#   bench/gpu_check.sh --help                 # every option (sizes, tolerances, models)
+#
+# It trains RRNN-Vel and SLSTM for 2 epochs of 512 windows with TrainConfig(device="cuda") and on the CPU, prints
+# windows/s, and checks that the CUDA-trained model predicts and samples what the same model moved to the CPU does
+# (1e-4), that a save/load round trip and evaluate_model agree, and that same-seed CPU and CUDA runs reach similar
+# losses. Figures go to --out DIR (relative to the repo root), else $OUT, else out/gpu_check/: gpu_check.json
+# (every figure and check), gpu_check.txt (the summary) and gpu_check.log (everything printed).
+# Exit status: 0 all checks passed, 1 a check failed, 3 no CUDA device (the script is ready but was not run),
+# 4 the time budget ran out, 124 the hard timeout (GPU_CHECK_TIMEOUT seconds, default 600) killed it.
+set -u
+cd "$(dirname "$0")/.." || exit 2
+ROOT=$PWD
+export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
+export PYTHONUNBUFFERED=1
+
+# the interpreter: $GPU_CHECK_PYTHON, else the first of .venv/bin/python and python3 whose torch sees a CUDA device
+# (a venv made here holds the CPU wheel, while the GPU machine's python3 may hold the CUDA one), else the first found
+CANDIDATES=()
+for py in "${GPU_CHECK_PYTHON:-}" "$ROOT/.venv/bin/python" "$(command -v python3 || true)"; do
+  [ -n "$py" ] && [ -x "$py" ] && CANDIDATES+=("$py")
+done
+[ "${#CANDIDATES[@]}" -gt 0 ] || { echo "gpu_check: no python found (.venv/bin/python, python3)" >&2; exit 2; }
+PY=${CANDIDATES[0]}
+if [ -z "${GPU_CHECK_PYTHON:-}" ] && [[ " $* " != *" --device cpu "* && " $* " != *" --device=cpu "* ]]; then
+  for py in "${CANDIDATES[@]}"; do
+    if "$py" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)" 2>/dev/null; then
+      PY=$py
+      break
+    fi
+  done
+fi
+
+# where the figures go: --out DIR wins, then $OUT, then out/gpu_check (the same rule as gpu_check.py)
+DEST=${OUT:-$ROOT/out/gpu_check}
+prev=""
+for arg in "$@"; do
+  case "$arg" in --out=*) DEST=${arg#--out=} ;; esac
+  [ "$prev" = "--out" ] && DEST=$arg
+  prev=$arg
+done
+mkdir -p "$DEST" || exit 2
+
+echo "gpu_check: $PY, output in $DEST" | tee "$DEST/gpu_check.log"
+timeout --signal=INT --kill-after=30 "${GPU_CHECK_TIMEOUT:-600}" "$PY" "$ROOT/bench/gpu_check.py" "$@" 2>&1 \
+  | tee -a "$DEST/gpu_check.log"
+rc=${PIPESTATUS[0]}
+[ "$rc" -eq 124 ] && echo "gpu_check: killed after ${GPU_CHECK_TIMEOUT:-600} s (GPU_CHECK_TIMEOUT)" \
+  | tee -a "$DEST/gpu_check.log"
+exit "$rc"
