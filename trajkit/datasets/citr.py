@@ -13,14 +13,11 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from trajkit.core.errors import TrajkitError
 from trajkit.datasets import vci
 from trajkit.datasets.registry import DatasetReader, ReadResult, register_reader
-
-if TYPE_CHECKING:
-    from trajkit.table.stages import StageSettings
 
 FILTERED, RAW = "trajectories_filtered", "trajectories"
 RAW_COLUMNS = {"ped": ("id", "frame", "x", "y"), "veh": ("id", "frame", "x_c", "y_c")}
@@ -83,8 +80,7 @@ class CitrReader(DatasetReader):
         folder = _raw_folders(root).get(scene, Path(root) / RAW / "(no scenario)" / scene)
         return min(folder.glob("p*.csv"), default=folder / "p1.csv")
 
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
-             stages: StageSettings | None = None) -> ReadResult:
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
         rs: vci.VciReaderSettings = settings["reader"]
         root = Path(root)
         if rs.source == "raw":

@@ -17,16 +17,13 @@ clips), else from `trajectories/` (the readers' scene listing sees the root, not
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from trajkit.core.errors import TrajkitError
 from trajkit.datasets import vci
 from trajkit.datasets.registry import DatasetReader, ReadResult, SourceFile, read_bytes, register_reader
-
-if TYPE_CHECKING:
-    from trajkit.table.stages import StageSettings
 
 FILTERED, RAW = "trajectories_filtered", "trajectories"
 RAW_COLUMNS = {"ped": ("id", "frame", "x", "y"), "veh": ("id", "frame", "x_c", "y_c")}
@@ -77,8 +74,7 @@ class DutReader(DatasetReader):
             return Path(root) / FILTERED / f"{scene}_traj_ped_filtered.csv"
         return Path(root) / RAW / f"{scene}_traj_ped.csv"
 
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
-             stages: StageSettings | None = None) -> ReadResult:
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
         rs: vci.VciReaderSettings = settings["reader"]
         root = Path(root)
         if rs.source == "raw":

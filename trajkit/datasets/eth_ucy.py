@@ -323,6 +323,7 @@ class EthUcyReader(DatasetReader):
 
     dataset = "eth_ucy"
     sections = {"reader": EthUcyReaderSettings, "transform": TransformSpec}
+    takes_stages = True  # splines are sampled at the table's grid
 
     def scenes(self, root: Path) -> list[str]:
         return list(scene_files(root))

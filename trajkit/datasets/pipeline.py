@@ -135,7 +135,8 @@ def run_pipeline_table(spec: str | Path, root: str | Path, out_dir: str | Path, 
     if not choice.read:
         raise TrajkitError(f"no scenes to read under {root}" + (" (none of the listed ones is present)"
                                                                  if choice.missing else ""))
-    result = sp.reader.read(root, choice.read, sp.settings, sp.path, stages=sp.stages)
+    result = sp.reader.read(root, choice.read, sp.settings, sp.path,
+                            **({"stages": sp.stages} if sp.reader.takes_stages else {}))
     raw = copy.deepcopy(sp.raw)
     raw["pipeline"]["videos" if "videos" in raw["pipeline"] else "scenes"] = choice.recorded
     if sp.reader.options:  # the options in force, as the table's provenance

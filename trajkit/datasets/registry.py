@@ -10,13 +10,10 @@ import pkgutil
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 from trajkit.core.errors import TrajkitError
 from trajkit.core.registry import Registry
-
-if TYPE_CHECKING:
-    from trajkit.table.stages import StageSettings
 
 
 def read_bytes(path: Path) -> bytes:
@@ -68,6 +65,9 @@ class DatasetReader(ABC):
     scene_word: ClassVar[str] = "scenes"
     """What the format calls a scene (SDD: "videos"), in its spec's [pipeline] list and the metadata's
     `dropped.missing_<word>`."""
+    takes_stages: ClassVar[bool] = False
+    """Whether `read` takes `stages=` (the spec's StageSettings): a reader of continuous-time annotation (UCY
+    splines) then samples it at the table's grid instead of at its source rate. Readers of samples need not."""
     options: ClassVar[tuple[str, ...]] = ()
     """Command-line options (`trajkit run --on-bad-line ...`) the reader takes as overrides of its [reader] table."""
 
@@ -80,12 +80,10 @@ class DatasetReader(ABC):
         """The raw file of `scene` under `root` (an error for a malformed scene name)."""
 
     @abstractmethod
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
-             stages: StageSettings | None = None) -> ReadResult:
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
         """World-frame tracks of `scenes` (all present) with the typed `settings` of `sections` (from the spec at
-        `spec_path`, against which relative paths in it are resolved and which errors name). `stages`, the spec's
-        stage settings, lets a reader of continuous-time annotation (UCY splines) sample it at the table's grid
-        instead of at its source rate; readers of samples ignore it."""
+        `spec_path`, against which relative paths in it are resolved and which errors name). A reader with
+        `takes_stages` also receives the spec's stage settings as `stages=`."""
 
     def summary(self, meta: dict[str, Any]) -> list[str]:
         """Lines `trajkit run` prints after writing a table of this reader (default: none)."""

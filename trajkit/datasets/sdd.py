@@ -15,7 +15,7 @@ from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -29,9 +29,6 @@ from trajkit.core.progress import progress
 from trajkit.datasets.geometry import PixelToWorld, TransformResolver, TransformSpec
 from trajkit.datasets.registry import DatasetReader, ReadResult, SourceFile, read_bytes, register_reader
 from trajkit.table.schema import AGENT_TYPES
-
-if TYPE_CHECKING:
-    from trajkit.table.stages import StageSettings
 
 OnBadLine = Literal["error", "skip"]
 
@@ -277,8 +274,7 @@ class SddReader(DatasetReader):
     def scene_path(self, root: Path, scene: str) -> Path:
         return sdd_video_path(root, scene)
 
-    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path,
-             stages: StageSettings | None = None) -> ReadResult:
+    def read(self, root: Path, scenes: list[str], settings: dict[str, Any], spec_path: Path) -> ReadResult:
         """Parse every video (on all cores: pyarrow and hashlib release the GIL), then pixels -> metres."""
         rs: SddReaderSettings = settings["reader"]
         resolver = TransformResolver(settings["transform"], root, spec_path.parent, str(spec_path))
