@@ -199,16 +199,19 @@ def eval_tracks_cmd(bag: str, tracks: str, spec: str | None, match_m: float, min
 @click.option("--max-train-windows", type=int, default=None, help="Train on at most this many windows (seeded).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Override [train] workers: processes training data-parallel on the CPU, one thread each (e.g. "
+                   "the number of cores); the same curve as one process up to float summation order.")
 @click.option("--resume", is_flag=True, help="Continue from --out/checkpoint.pt.")
 def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str, config_path: str | None,
               epochs: int | None, batch_size: int | None, max_train_windows: int | None, seed: int, device: str,
-              resume: bool) -> None:
+              workers: int | None, resume: bool) -> None:
     """Train a zoo model on the non-test folds of a table folder and save it to --out."""
     from trajkit.app import train_named
 
     summary = train_named(model_name, data, obs_len, pred_len, out, config_path=config_path, epochs=epochs,
                           batch_size=batch_size, max_train_windows=max_train_windows, seed=seed, device=device,
-                          resume=resume)
+                          resume=resume, workers=workers)
     click.echo(summary)
 
 

@@ -3,16 +3,20 @@
 Paper settings by default (Adam, learning rate 0.003, global gradient-norm clipping at 10). Seeded and deterministic
 on CPU: batch order comes from numpy Generator(seed + epoch), weights from torch.manual_seed(seed). With `out_dir`,
 a checkpoint is written atomically after every epoch (`checkpoint.pt`) and every epoch is a line of `train_log.jsonl`;
-`resume=True` continues from the checkpoint, refusing one of another model, config or horizon.
+`resume=True` continues from the checkpoint, refusing one of another model, config or horizon. With `workers` > 1 the
+same loop runs data-parallel over that many local processes (trajkit.models.distributed): the same curve up to float
+summation order, every core busy.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import pickle
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -22,6 +26,7 @@ from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
+from trajkit.models import distributed
 from trajkit.table.batch import slice_batch, window_chunks
 
 if TYPE_CHECKING:
@@ -68,6 +73,7 @@ class TrainConfig:
     max_edges: int = 20000  # a batch whose graphs hold more edges is split into passes (about 5 KB per edge-step)
     out_dir: str | None = None
     resume: bool = False
+    workers: int = 1  # processes training data-parallel (trajkit.models.distributed), one thread each; 1 = one process
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, source: str = "train config", section: str | None = None
@@ -76,9 +82,12 @@ class TrainConfig:
         return parse(cls, d, source, section)
 
     def identity(self) -> dict[str, Any]:
-        """The settings that change the trained weights (not where they are written)."""
+        """The settings that change the trained weights (not where they are written).
+
+        `workers` is left out, like `device`: data-parallel training gives the weights of one process up to the
+        order of float sums, so a model trained on 2 workers serves a cache lookup (or a resume) for 1 and back."""
         d = asdict(self)
-        for k in ("out_dir", "resume", "device"):
+        for k in ("out_dir", "resume", "device", "workers"):
             d.pop(k)
         return d
 
@@ -147,16 +156,35 @@ def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: in
     return (total / n if n else float("nan")), n
 
 
+@dataclass
+class _Progress:
+    """Where a training run stands between epochs (what a checkpoint holds besides the weights and optimiser)."""
+
+    history: list[dict[str, Any]] = field(default_factory=list)
+    best_val: float = float("inf")
+    best_state: dict[str, torch.Tensor] | None = None
+    bad_epochs: int = 0
+    start_epoch: int = 0
+
+
+EpochFn = Callable[["Trainable", "WindowSet", TrainConfig, int, "torch.optim.Optimizer | None"], tuple[float, int]]
+"""One pass over windows, training when given the optimiser: `_run_epoch`, or a rank's `distributed.run_epoch`."""
+
+
 def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainConfig
                 ) -> list[dict[str, Any]]:
     """Train `model.net` with `model.loss`; keep the weights of the best validation epoch. Returns the history."""
+    if cfg.workers < 1:
+        raise TrajkitError(f"train config: workers must be at least 1 (processes training in parallel), got "
+                           f"{cfg.workers}")
+    if cfg.workers > 1 and torch.device(cfg.device).type != "cpu":
+        raise TrajkitError(f"train config: workers = {cfg.workers} trains on the CPU's cores; on {cfg.device!r} "
+                           "use workers = 1")
     if len(train) == 0:
         raise TrajkitError("no training windows")
     train = train.limit(cfg.max_train_windows, seed=cfg.seed)
     val = val.limit(cfg.max_val_windows, seed=cfg.seed + 1)
-    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
-    history: list[dict[str, Any]] = []
-    best_val, best_state, bad_epochs, start_epoch = float("inf"), None, 0, 0
+    run, opt_state = _Progress(), None
     out = ensure_writable_dir(cfg.out_dir) if cfg.out_dir else None
     ident = {**model.identity(), "train": cfg.resume_identity(), "data_hash": train.data_hash}
     if out is not None and cfg.resume and (out / CHECKPOINT_FILE).is_file():
@@ -167,39 +195,80 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
                                "use another --out or drop --resume")
         model.load_state(ck["net"], str(out / CHECKPOINT_FILE))
         model.net.to(model.device)
-        opt.load_state_dict(ck["opt"])
-        history, best_val, bad_epochs = ck["history"], ck["best_val"], ck["bad_epochs"]
-        best_state, start_epoch = ck["best_state"], ck["epoch"] + 1
+        opt_state = ck["opt"]
+        run = _Progress(ck["history"], ck["best_val"], ck["best_state"], ck["bad_epochs"], ck["epoch"] + 1)
         model.extra = ck.get("extra", model.extra)
         torch.set_rng_state(ck["torch_rng"])
-    for epoch in range(start_epoch, cfg.epochs):
-        if bad_epochs >= cfg.patience:
+    # the optimiser is made after a resume's load_state, which may build a new network (ResponseRNN's does): one
+    # made before would step the parameters of the network that was replaced
+    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
+    if opt_state is not None:
+        opt.load_state_dict(opt_state)
+    if cfg.workers == 1 or run.start_epoch >= cfg.epochs:  # (a finished run resumed: nothing to start processes for)
+        _epochs(model, opt, train, val, cfg, run, _run_epoch, out, ident)
+    else:
+        # rank 0 is this process; the others get copies of everything (resumed state included) and run the same loop
+        distributed.forget_caches(model.net)
+        payload = (model, opt.state_dict(), train, val, cfg, run, torch.get_rng_state())
+        with distributed.launch(cfg.workers, _worker_setup, _worker, payload) as group:
+            _epochs(model, opt, train, val, cfg, run, functools.partial(distributed.run_epoch, group), out, ident)
+    if run.best_state is not None:
+        model.net.load_state_dict(run.best_state)
+        model.net.to(model.device)
+    model.net.eval()
+    return run.history
+
+
+def _worker_setup(payload: tuple[Any, ...]) -> tuple[Any, ...]:
+    """A spawned rank's copies, made ready: its optimiser with rank 0's state, rank 0's torch RNG state, and one
+    forward and backward pass on a training window, whose gradients are dropped (it loads what a first call loads,
+    such as the fused kernels, before the epochs are timed; the weights and the optimiser are untouched)."""
+    model, opt_state, train, val, cfg, run, rng = payload
+    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
+    opt.load_state_dict(opt_state)
+    model.net.train(True)
+    loss_sum, _ = model.loss_terms(train.batch([0]).to(model.device))
+    if loss_sum.requires_grad:
+        loss_sum.backward()
+    model.net.zero_grad(set_to_none=True)
+    torch.set_rng_state(rng)
+    return model, opt, train, val, cfg, run
+
+
+def _worker(group: distributed.Group, state: tuple[Any, ...]) -> None:
+    """A spawned rank of a data-parallel run: the loop on its copies, writing nothing (rank 0 keeps the results)."""
+    model, opt, train, val, cfg, run = state
+    _epochs(model, opt, train, val, cfg, run, functools.partial(distributed.run_epoch, group), None, None)
+
+
+def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val: WindowSet, cfg: TrainConfig,
+            run: _Progress, run_epoch: EpochFn, out: Path | None, ident: dict[str, Any] | None) -> None:
+    """The epochs from `run.start_epoch`: train, validate, keep the best state, stop early; with `out`, a
+    checkpoint and the log after every epoch. Updates `run`."""
+    for epoch in range(run.start_epoch, cfg.epochs):
+        if run.bad_epochs >= cfg.patience:
             break
         t0 = time.perf_counter()
-        train_loss, n_train = _run_epoch(model, train, cfg, epoch, opt)
+        train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)
         dt = time.perf_counter() - t0
-        val_loss, n_val = _run_epoch(model, val, cfg, epoch, None) if len(val) else (train_loss, 0)
-        improved = val_loss < best_val
+        val_loss, n_val = run_epoch(model, val, cfg, epoch, None) if len(val) else (train_loss, 0)
+        improved = val_loss < run.best_val
         if improved:
-            best_val, bad_epochs = val_loss, 0
-            best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.net.state_dict().items()})
+            run.best_val, run.bad_epochs = val_loss, 0
+            run.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.net.state_dict().items()})
         else:
-            bad_epochs += 1
-        history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, "best": improved,
-                        "train_windows": n_train, "val_windows": n_val, "train_s": round(dt, 4),
-                        "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
+            run.bad_epochs += 1
+        # windows_per_s: every worker's windows (n_train counts whole batches) over the epoch's wall time
+        run.history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, "best": improved,
+                            "train_windows": n_train, "val_windows": n_val, "train_s": round(dt, 4),
+                            "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
         if out is not None:
             with atomic_path(out / CHECKPOINT_FILE) as tmp:
                 torch.save({"identity": ident, "epoch": epoch, "net": model.net.state_dict(),
-                            "opt": opt.state_dict(), "history": history, "best_val": best_val,
-                            "bad_epochs": bad_epochs, "best_state": best_state, "extra": model.extra,
+                            "opt": opt.state_dict(), "history": run.history, "best_val": run.best_val,
+                            "bad_epochs": run.bad_epochs, "best_state": run.best_state, "extra": model.extra,
                             "torch_rng": torch.get_rng_state()}, tmp)
-            write_text_atomic(out / LOG_FILE, "".join(json.dumps(h) + "\n" for h in history))
-    if best_state is not None:
-        model.net.load_state_dict(best_state)
-        model.net.to(model.device)
-    model.net.eval()
-    return history
+            write_text_atomic(out / LOG_FILE, "".join(json.dumps(h) + "\n" for h in run.history))
 
 
 def read_log(out_dir: str | Path) -> list[dict[str, Any]]:
