@@ -154,9 +154,9 @@ def latency(args: argparse.Namespace) -> None:
         mr = model("rrnn_vel", radius=r)
         ms = median_ms(lambda mr=mr: mr.predict(b50), n50, warmup=2)
         print(line(f"ResponseRNN 50 agents 20 steps (radius {r:g} m, mixed types)", ms, srnn50), flush=True)
-    if "slstm" in registry.names():
+    if "slstm_disp" in registry.names():  # the fused roll-out's form (displacement output, position input)
         for label, fused in (("torch", False), ("fused", True)):
-            s = registry.get("slstm")({"fused": fused})
+            s = registry.get("slstm_disp")({"fused": fused})
             for n, base in ((5, ("public Trajnet++ S-LSTM", 22.6)), (50, ("public Trajnet++ S-LSTM", 75.0))):
                 b = crowd_batch(1, n, OBS, PRED, types=("pedestrian",), extent=20.0 if n > 5 else 10.0, seed=3)
                 ms = median_ms(lambda s=s, b=b: s.predict(b), calls if n == 5 else n50)

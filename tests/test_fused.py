@@ -98,7 +98,7 @@ def test_rrnn_fused_observed_steps_only_and_outputs_from():
 
 def _slstm(**config):
     torch.manual_seed(0)
-    m = registry.get("slstm")({"hidden": 32, "embed": 16, "social_embed": 16, "grid": 4, "neighbourhood": 3.0,
+    m = registry.get("slstm_disp")({"hidden": 32, "embed": 16, "social_embed": 16, "grid": 4, "neighbourhood": 3.0,
                                **config})
     m.stats = {"mean": [0.5, -0.3], "std": [2.0, 1.5]}
     m.extra["motion_std"] = [0.1, 0.3]

@@ -166,7 +166,7 @@ def _model(cls, **config):
 
 @pytest.mark.parametrize("cls", [RRNNPos, RRNNVel])
 @pytest.mark.parametrize("config", [{}, {"radius": 2.5}, {"zero_robot": True}, {"impl": "loop"}, "padded", "index",
-                                    {"residual": False}, {"fused": False}, {"fused": False, "radius": 2.5},
+                                    {"residual": True}, {"fused": False}, {"fused": False, "radius": 2.5},
                                     {"fused": False, "impl": "loop"}])
 def test_vectorised_equals_per_edge_reference(cls, config, monkeypatch):
     if config == "padded":  # force the padded layout (one bmm per step) rather than the sorted one

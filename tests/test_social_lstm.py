@@ -10,7 +10,7 @@ import torch
 
 from trajkit.models import registry
 from trajkit.models.gaussian import params_from_raw
-from trajkit.models.social_lstm import SocialLSTM, SocialLSTMDisplacement
+from trajkit.models.social_lstm import SocialLSTM, SocialLSTMDisplacement, SocialLSTMDisplacementOutput
 from trajkit.sim.scenes import crowd_batch
 
 SMALL = {"hidden": 16, "embed": 8, "social_embed": 8, "grid": 4, "neighbourhood": 4.0}
@@ -55,7 +55,7 @@ def reference(model, batch):
                 for i in act:
                     raw = net.head(h[i])
                     out.setdefault((b, i), []).append(raw)
-                    x[i, t + 1] = x[i, t] + raw[:2] * unit
+                    x[i, t + 1] = raw[:2] * std + mean if net.position_output else x[i, t] + raw[:2] * unit
     return {k: torch.stack(v) for k, v in out.items()}
 
 
@@ -66,7 +66,7 @@ def _batch():
     return b
 
 
-@pytest.mark.parametrize("cls", [SocialLSTM, SocialLSTMDisplacement])
+@pytest.mark.parametrize("cls", [SocialLSTM, SocialLSTMDisplacementOutput, SocialLSTMDisplacement])
 def test_vectorised_equals_per_agent_reference(cls):
     torch.manual_seed(0)
     model = cls(SMALL)
@@ -82,9 +82,12 @@ def test_vectorised_equals_per_agent_reference(cls):
                 continue
             p = params_from_raw(raw)
             unit = model._unit()
-            mu = batch.pos[b, i, batch.obs_len - 1] + torch.cumsum(p[:, :2] * unit, dim=0)
+            if model.net.position_output:  # Gaussians of the positions themselves
+                mu, sx = p[:, :2] * model.std_t + model.mean_t, p[:, 2] * model.std_t[0]
+            else:  # of the displacements: means and variances add
+                mu = batch.pos[b, i, batch.obs_len - 1] + torch.cumsum(p[:, :2] * unit, dim=0)
+                sx = torch.sqrt(torch.cumsum((p[:, 2] * unit[0]) ** 2, 0))
             torch.testing.assert_close(pred[b, i, :, :2], mu, atol=1e-5, rtol=1e-5)
-            sx = torch.sqrt(torch.cumsum((p[:, 2] * unit[0]) ** 2, 0))
             torch.testing.assert_close(pred[b, i, :, 2], sx, atol=1e-5, rtol=1e-5)
             checked += 1
         assert checked >= 6
@@ -124,9 +127,30 @@ def trained():
     from trajkit.table.windows import WindowSpec, build_windows, split_windows
 
     splits = split_windows(build_windows([synthetic_table(n_agents=5, duration_s=40.0)], WindowSpec(8, 6, stride=2)))
-    model = registry.get("slstm")({**SMALL, "hidden": 32})
+    # the displacement-output variant: the paper's position form cannot learn absolute positions from this small
+    # table in a test's budget (see test_paper_form_predicts_the_next_position_itself)
+    model = registry.get("slstm_disp")({**SMALL, "hidden": 32})
     model.fit(splits.train, splits.val, TrainConfig(epochs=4, batch_size=32, patience=4, seed=0))
     return model, splits
+
+
+def test_paper_form_predicts_the_next_position_itself():
+    """slstm (the paper's form) outputs the Gaussian of the next standardised position: its teacher-forced outputs
+    are the positions the loss scores, and its roll-out feeds them back as they are."""
+    torch.manual_seed(0)
+    model = SocialLSTM(SMALL)
+    model.stats = {"mean": [0.3, -0.2], "std": [1.5, 2.0]}
+    model.extra["motion_std"] = [0.1, 0.2]
+    batch = _batch()
+    obs = batch.obs_len
+    with torch.no_grad():
+        raw, _ = model.net.run(model._inputs(batch.pos, batch.mask)[:, :, :obs], batch.pos[:, :, :obs],
+                               batch.mask[:, :, :obs], 4.0, outputs_from=obs - 1)
+        first = params_from_raw(raw)[:, :, 0]
+        pred = model.predict(batch).params
+    sel = batch.mask[:, :, obs - 1]
+    torch.testing.assert_close(pred[:, :, 0, :2][sel], (first[..., :2] * model.std_t + model.mean_t)[sel])
+    torch.testing.assert_close(pred[:, :, 0, 2:4][sel], (first[..., 2:4] * model.std_t)[sel])
 
 
 def test_training_lowers_loss_and_beats_standing_still(trained):

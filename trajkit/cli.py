@@ -239,9 +239,11 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
               help="Prediction horizons (grid steps), separated by commas; without --obs each must be one of the "
                    "paper's (8, 12, 20), observed for 12, 20, 32 steps.")
 @click.option("--obs", type=int, default=None, help="Observed steps (any horizon then), e.g. --obs 8 --pred 12.")
-@click.option("--protocol", type=click.Choice(["folds", "leave-one-out"]), default="folds", show_default=True,
-              help="folds: test on each table's test fold (the paper); leave-one-out: the ETH/UCY benchmark "
-                   "(train on the other scene groups, test on each group).")
+@click.option("--protocol", type=click.Choice(["folds", "leave-one-out", "paper"]), default="folds", show_default=True,
+              help="folds: test on each table's test fold (the paper's split); paper: folds with the paper's "
+                   "training settings (each zoo config's [train] as is: 100 epochs for the paper rows) and k >= 1 "
+                   "sampled roll-outs, any override recorded; leave-one-out: the ETH/UCY benchmark (train on the "
+                   "other scene groups, test on each group).")
 @click.option("--quick", is_flag=True, help="Small preset CI can afford (seconds per model); still trains for real.")
 @click.option("--out", default="out/bench", show_default=True, type=click.Path(path_type=str))
 @click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
@@ -271,10 +273,26 @@ def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, proto
     click.echo(f"written: {out}/table1.md, table1.csv, table1.json")
 
 
+@main.command("curves")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--out", required=True, type=click.Path(path_type=str), help="PNG file to write.")
+@click.option("--title", default="", help="Figure title.")
+def curves_cmd(runs: tuple[str, ...], out: str, title: str) -> None:
+    """Learning curves of trained runs (a `trajkit train --out` folder, or a bench cache such as out/bench/models):
+    one PNG, and a Markdown table of whether each run converged."""
+    from trajkit.eval.curves import find_runs, plot_runs, summary_markdown
+
+    found = find_runs(list(runs))
+    plot_runs(found, out, title)
+    click.echo(summary_markdown(found))
+    click.echo(f"\nwritten: {out}")
+
+
 @main.command("models")
 def models_cmd() -> None:
-    """List the registered zoo models."""
+    """List the registered zoo models: the paper's rows, then the labelled variants (and what each is built on)."""
     from trajkit.models import registry
 
-    for n in registry.names():
-        click.echo(f"{n}\t{registry.get(n).display_name}")
+    for n in registry.paper_then_variants():
+        base = registry.base_of(n)
+        click.echo(f"{n}\t{registry.get(n).display_name}\t" + ("paper row" if base is None else f"variant of {base}"))

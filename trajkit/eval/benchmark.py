@@ -24,7 +24,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_texts
 from trajkit.eval import protocols
-from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, summarise
+from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
@@ -59,17 +59,36 @@ class BenchConfig:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
         obs = self.obs if self.obs is not None else spec_for_horizon(pred).obs_len
         # leave-one-out holds out whole scenes, and the benchmark scores people present at all obs + pred steps
-        spec = WindowSpec(obs, pred, within_fold=self.protocol == "folds",
+        spec = WindowSpec(obs, pred, within_fold=self.protocol != "leave-one-out",
                           full_presence=self.protocol == "leave-one-out")
         spec.check()
         return spec
 
 
+def paper_departures(cfg: BenchConfig) -> list[str] | None:
+    """For --protocol paper: the settings of this run that are not the paper's (recorded in the report and printed
+    under Table 1); None for the other protocols. A protocol that cannot be the paper's (k = 0: no sampled
+    roll-outs) is an error."""
+    if cfg.protocol != "paper":
+        return None
+    if cfg.k < 1:
+        raise TrajkitError("--protocol paper scores sampled roll-outs: --k must be at least 1 (the paper's k = 20)")
+    out = [f"{flag} {v}" for flag, v in (("--epochs", cfg.epochs), ("--max-train-windows", cfg.max_train_windows),
+                                          ("--max-val-windows", cfg.max_val_windows),
+                                          ("--max-test-windows", cfg.max_test_windows), ("--obs", cfg.obs))
+           if v is not None]
+    if cfg.quick:
+        out.append("--quick")
+    if cfg.k != 20:
+        out.append(f"--k {cfg.k}")
+    return out
+
+
 def parse_models(spec: str) -> list[str]:
-    """'all' (every registered model) or a comma-separated list of registered names."""
-    names = registry.names()
+    """'all' (every registered model: the paper's rows, then the labelled variants) or a comma-separated list of
+    registered names."""
     if spec.strip().lower() == "all":
-        return names
+        return registry.paper_then_variants()
     out = [s.strip() for s in spec.split(",") if s.strip()]
     for n in out:
         registry.get(n)
@@ -160,6 +179,10 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     return model, info
 
 
+HEADLINE_WORDS = {"ade": "mean of k roll-outs feeding back draws, the paper's protocol",
+                  "ade_mean_fb": "the roll-out feeding back the means: k = 0, no sampling"}
+"""How a table's caption names its ADE/FDE pair."""
+
 SUMMARY_GROUPS = ("all", *(close_group(r) for r in CLOSE_RANGES_M))
 """The summary rows the bench keeps: all targets, and those close to the controlled agent."""
 
@@ -169,6 +192,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     the tables (Table 1, close range, and the leave-one-out table with the published figures)."""
     if cfg.protocol not in protocols.PROTOCOLS:
         raise TrajkitError(f"unknown protocol {cfg.protocol!r}; known: {', '.join(protocols.PROTOCOLS)}")
+    departures = paper_departures(cfg)
     out = check_writable(cfg.out)  # made when the first file is written: a bad input leaves no empty folder
     cache = Path(cfg.cache) if cfg.cache else out / "models"
     results: list[dict[str, Any]] = []
@@ -200,13 +224,20 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     overall = [r for r in results if r["group"] == "all"]
     table = table1(overall, cfg.models, cfg.horizons)
     report = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
+              "paper_departures": departures,
               "folds": folds_used, "quick": cfg.quick, "epochs": cfg.epochs,
               "max_train_windows": cfg.max_train_windows, "max_val_windows": cfg.max_val_windows,
               "max_test_windows": cfg.max_test_windows, "k": cfg.k,
               "models": cfg.models, "obs": cfg.obs,
               "horizons": cfg.horizons, "results": results, "timings": timings}
-    md = table_markdown(table)
-    close = close_markdown(results, cfg.models, cfg.horizons)
+    lead = (f"mean of k = {cfg.k} roll-outs feeding back draws (the paper's protocol)" if cfg.k
+            else "not computed (k = 0: no sampling)")
+    md = table_markdown(table) + (f"\nADE / FDE: {lead}; (mean fb): the roll-out feeding back the means. Scored: "
+                                  "targets present at the final step (docs/metrics.md).\n")
+    if departures is not None:
+        md += ("\nProtocol: the paper's (each zoo config's [train] as is; sampled roll-outs)"
+               + (f", except: {', '.join(departures)}" if departures else "") + ".\n")
+    close = close_markdown(results, cfg.models, cfg.horizons, cfg.k)
     if close:
         md += "\n" + close
     if cfg.protocol == "leave-one-out":
@@ -218,7 +249,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
 
 
 def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> pd.DataFrame:
-    """Table 1 layout: one row per model (display name first), ADE and FDE (m) per dataset and horizon."""
+    """Table 1 layout: one row per model (display name first), per dataset and horizon the paper's ADE and FDE (m;
+    mean over k roll-outs feeding back draws, NaN when k = 0), then the mean-feedback ADE and FDE (labelled)."""
     df = pd.DataFrame(results)
     datasets = sorted(df["dataset"].unique()) if len(df) else []
     rows = []
@@ -228,8 +260,9 @@ def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]
         for ds in datasets:
             for h in horizons:
                 sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h)]
-                for m in ("ade", "fde"):
-                    row[f"{ds} {h} {m.upper()}"] = float(sel[m].iloc[0]) if len(sel) else float("nan")
+                for m in ("ade", "fde", "ade_mean_fb", "fde_mean_fb"):
+                    label = m.upper() if "_" not in m else f"{m[:3].upper()} (mean fb)"
+                    row[f"{ds} {h} {label}"] = float(sel[m].iloc[0]) if len(sel) else float("nan")
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -242,8 +275,10 @@ def table_markdown(table: pd.DataFrame) -> str:
     return markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1))
 
 
-def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> str:
-    """ADE / FDE (m) overall and within each close range of the controlled agent, per dataset with one; '' if none."""
+def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int], k: int = 20) -> str:
+    """ADE / FDE (m; the `headline(k)` pair) overall and within each close range of the controlled agent, per dataset
+    with one; '' if none."""
+    cols_ade_fde = headline(k)
     df = pd.DataFrame(results)
     if not len(df) or not df["group"].isin(SUMMARY_GROUPS[1:]).any():
         return ""
@@ -256,12 +291,13 @@ def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: l
             for h in horizons:
                 for g in SUMMARY_GROUPS:
                     sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h) & (df["group"] == g)]
-                    row.append(_pair(sel))
+                    row.append(_pair(sel, *cols_ade_fde))
             rows.append(row)
         first = df[(df["dataset"] == ds) & (df["horizon"] == horizons[0])]
         counts = ", ".join(f"{g}: {int(first.loc[first['group'] == g, 'agents'].max())}" for g in SUMMARY_GROUPS
                            if (first["group"] == g).any())
-        parts.append(f"{ds}: ADE / FDE (m) by distance to the controlled agent at the last observed step "
+        parts.append(f"{ds}: ADE / FDE (m, {HEADLINE_WORDS[cols_ade_fde[0]]}) by distance to the controlled agent at "
+                     f"the last observed step "
                      f"(targets at horizon {horizons[0]}: {counts})\n\n"
                      + markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1), fmt=str))
     return "\n".join(parts)
@@ -280,7 +316,8 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
             row = [registry.get(name).display_name]
             for g in groups:
                 sel = df[(df["model"] == name) & (df["dataset"] == g) & (df["horizon"] == h)]
-                row.append(_pair(sel) + (f" ({_pair(sel, 'min_ade', 'min_fde')})" if len(sel) and k else ""))
+                row.append(_pair(sel, *headline(k)) + (f" ({_pair(sel, 'min_ade', 'min_fde')})" if len(sel) and k
+                                                        else ""))
             rows.append(row)
         obs = int(df[df["horizon"] == h]["obs"].iloc[0]) if len(df[df["horizon"] == h]) else 0
         if (obs, h) == (8, 12) and hz is not None and abs(hz - 2.5) < 1e-9:
@@ -289,7 +326,8 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
                             + [" / ".join(f"{v:.2f}" for v in by_group[g]) if g in by_group else "–" for g in groups])
         scenes = "; ".join(f"{g} = {', '.join(folds_used[g])}" for g in groups)
         best = f" (best-of-{k} in brackets)" if k else ""
-        parts.append(f"Leave-one-out, {obs} -> {h} steps at {hz:g} Hz: ADE / FDE (m) of the mean prediction{best}, "
+        parts.append(f"Leave-one-out, {obs} -> {h} steps at {hz:g} Hz: ADE / FDE (m, {HEADLINE_WORDS[headline(k)[0]]})"
+                     f"{best}, "
                      f"people present at every step; held out: {scenes}\n\n"
                      + markdown.table(["Model", *groups], rows, align=["---"] + ["---:"] * len(groups), fmt=str))
     return "\n".join(parts)

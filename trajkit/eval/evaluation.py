@@ -16,13 +16,26 @@ from trajkit.models.base import TrajectoryModel, check_rate
 from trajkit.table.schema import AGENT_TYPES
 from trajkit.table.windows import WindowSet
 
-METRICS = ("ade", "fde", "nll", "min_ade", "min_fde")
+METRICS = ("ade", "fde", "min_ade", "min_fde", "ade_mean_fb", "fde_mean_fb", "nll")
+"""Per-record metrics (docs/metrics.md): the paper's ADE/FDE (mean over k roll-outs that feed back draws), best-of-k,
+ADE/FDE of the roll-out that feeds back the means, and the NLL of its Gaussians."""
+
+
+def headline(k: int) -> tuple[str, str]:
+    """The ADE/FDE columns a table leads with: the paper's sampled roll-outs, or (k = 0, no sampling) the
+    mean-feedback ones."""
+    return ("ade", "fde") if k > 0 else ("ade_mean_fb", "fde_mean_fb")
 
 
 def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batch_size: int = 128, seed: int = 0
                    ) -> pd.DataFrame:
     """Per-target records (dataset, scene, start_frame, agent_id, agent_type, has_robot, robot_dist (m to the
-    controlled agent at the last observed step, inf without one), close_range (within CLOSE_RANGE_M), metrics)."""
+    controlled agent at the last observed step, inf without one), close_range (within CLOSE_RANGE_M), METRICS).
+
+    Scored: the targets present at the final predicted step, so that ADE and FDE average over the same agents.
+    `ade`/`fde` are the means over k roll-outs that each feed back draws (the paper's protocol; NaN when k = 0),
+    `min_ade`/`min_fde` the best of them, `ade_mean_fb`/`fde_mean_fb` and `nll` those of `predict` (means fed
+    back). Seeded: batch i draws with seed + i."""
     check_rate(model, windows.hz, "evaluation windows")
     recs: list[pd.DataFrame] = []
     for bi, batch in enumerate(progress(windows.batches(batch_size), desc=f"evaluate {model.name}",
@@ -32,16 +45,18 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
             pred = model.predict(batch)
             samples = model.sample(batch, k, seed=seed + bi) if k > 0 else None
         params = pred.params.detach().cpu().float()
-        sel = batch.target
+        sel = batch.target & batch.mask[:, :, -1]  # scored: present at the final step (ADE and FDE alike)
         gt = batch.pos[:, :, obs:][sel]
         fmask = batch.mask[:, :, obs:][sel]
         row: dict[str, Any] = {
-            "ade": metrics.ade(params[..., :2][sel], gt, fmask),
-            "fde": metrics.fde(params[..., :2][sel], gt, fmask),
+            "ade_mean_fb": metrics.ade(params[..., :2][sel], gt, fmask),
+            "fde_mean_fb": metrics.fde(params[..., :2][sel], gt, fmask),
             "nll": metrics.nll(params[sel], gt, fmask),
         }
         if samples is not None:
             s = samples.detach().cpu().float()[:, sel]
+            row["ade"] = metrics.mean_ade(s, gt, fmask)
+            row["fde"] = metrics.mean_fde(s, gt, fmask)
             row["min_ade"] = metrics.min_ade(s, gt, fmask)
             row["min_fde"] = metrics.min_fde(s, gt, fmask)
         dist = metrics.robot_distance(batch.pos[:, :, obs - 1], batch.robot_pos[:, obs - 1], batch.has_robot)

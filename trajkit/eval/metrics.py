@@ -49,6 +49,17 @@ def nll(params: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Ten
     return _masked_mean(bivariate_nll(params, gt), mask)
 
 
+def mean_ade(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """ADE [M] averaged over k sampled trajectories [k, M, P, 2]: the expected error of one stochastic roll-out
+    (the paper's protocol: each roll-out feeds back draws)."""
+    return torch.stack([ade(s, gt, mask) for s in samples]).mean(dim=0)
+
+
+def mean_fde(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """FDE [M] averaged over k sampled trajectories [k, M, P, 2]."""
+    return torch.stack([fde(s, gt, mask) for s in samples]).mean(dim=0)
+
+
 def min_ade(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Best-of-k ADE [M] from samples [k, M, P, 2]: the smallest ADE of any one sampled trajectory."""
     per = torch.stack([ade(s, gt, mask) for s in samples])

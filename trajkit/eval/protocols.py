@@ -2,6 +2,9 @@
 
 - `folds` (the paper's): every table's test fold is the test set; validation is a held-out time block at the end of
   each scene's other folds (`trajkit.table.windows.split_windows`).
+- `paper`: the folds protocol with the paper's settings: every model trains with its zoo config's [train] as is (the
+  paper rows: 100 epochs, Adam 0.003, clipping 10, no early stopping), and is scored on k >= 1 sampled roll-outs
+  (docs/metrics.md); overrides of the training budget are recorded as departures in the bench report.
 - `leave-one-out` (the standard ETH/UCY benchmark, after Social GAN, Gupta et al. 2018): the scenes are grouped
   (ETH, HOTEL, UNIV, ZARA1, ZARA2); for each group present, a model is trained on the scenes of every other group
   and the train-only scenes, validated on a held-out time block at the end of each of those scenes, and tested on all
@@ -17,7 +20,8 @@ import numpy as np
 from trajkit.core.errors import TrajkitError
 from trajkit.table.windows import Splits, WindowSet, split_windows
 
-PROTOCOLS = ("folds", "leave-one-out")
+PROTOCOLS = ("folds", "leave-one-out", "paper")
+"""`paper` is `folds` with the paper's training and evaluation settings enforced (trajkit.eval.benchmark)."""
 
 ETH_UCY_GROUPS: dict[str, tuple[str, ...]] = {
     "ETH": ("seq_eth", "eth"),
@@ -108,7 +112,7 @@ def folds(ws: WindowSet) -> list[Fold]:
 
 def make_folds(ws: WindowSet, protocol: str) -> list[Fold]:
     """The Folds of `protocol` (one of PROTOCOLS) over the windows `ws`."""
-    if protocol == "folds":
+    if protocol in ("folds", "paper"):
         return folds(ws)
     if protocol == "leave-one-out":
         return leave_one_out(ws)

@@ -17,6 +17,26 @@ from trajkit.models.training import TrainConfig, load_tensors, train_model
 from trajkit.table.batch import Batch, Prediction, require_finite, slice_batch, window_chunks
 from trajkit.table.schema import GRID_HZ
 
+LOSS_STEPS = ("future", "all")
+"""A teacher-forced model's loss span (`[model] loss_steps`): "future", the paper's (Eq. 9-10: t_obs+1 .. t_pred),
+or "all" (every step of the window, observed ones included)."""
+OUTPUTS = ("position", "displacement")
+"""What a Gaussian head predicts (`[model] output` of RED and SLSTM): the position itself (the paper, section 4.2)
+or the step from the previous position (positions are then the cumulative sum)."""
+
+
+def check_choice(model: str, config: dict[str, Any], key: str, choices: tuple[str, ...]) -> str:
+    """config[key], refused with a clear error unless it is one of `choices`."""
+    value = config[key]
+    if value not in choices:
+        raise TrajkitError(f"model {model!r}: [model] {key} must be one of {', '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+def check_loss_steps(model: str, config: dict[str, Any]) -> str:
+    """The model's loss span (LOSS_STEPS), checked."""
+    return check_choice(model, config, "loss_steps", LOSS_STEPS)
+
 
 class TrajectoryModel(ABC):
     """A trajectory predictor over Batch objects.

@@ -3,8 +3,11 @@
 Each target agent alone (no interaction): its observed displacements, divided by the per-axis displacement std
 fitted on the training windows (`extra["motion_std"]`), go through a 2-layer LSTM encoder (64 units); a 2-layer
 LSTM decoder started from the encoder's state and fed the encoder's last output at every step (one LSTM call, no
-autoregression, so it is fast) gives a bivariate Gaussian per future step over the displacement; positions are
-their cumulative sum (means and covariances add). Loss: NLL of the true future positions.
+autoregression, so it is fast) gives a bivariate Gaussian per future step: by default (`output = "position"`, the
+paper's section 4.2: "using position as output, as performed in SLSTM and RED") over that step's position itself,
+relative to the last observed position (the frame RED's displacement input lives in: it never sees where the agent
+is), in displacement units; with `output = "displacement"` (the variant red_disp) over each step's displacement,
+positions being the cumulative sum (means and covariances add). Loss: NLL of the true future positions.
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel
+from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, params_from_raw, samples
 from trajkit.models.motion import displacement_scale, fill_observed
 from trajkit.table.batch import Batch, Prediction
@@ -56,9 +60,10 @@ class RED(TorchTrajectoryModel):
     """RNN encoder-decoder (2 LSTM layers x 64 units) over standardised relative motion; bivariate Gaussian output."""
 
     display_name = "RED"
-    default_config: ClassVar[dict[str, Any]] = {"hidden": 64, "layers": 2, "embed": 32}
+    default_config: ClassVar[dict[str, Any]] = {"hidden": 64, "layers": 2, "embed": 32, "output": "position"}
 
     def build(self) -> nn.Module:
+        check_choice(self.name, self.config, "output", OUTPUTS)
         return _REDNet(int(self.config["hidden"]), int(self.config["layers"]), int(self.config["embed"]))
 
     def prepare(self, train: Any) -> None:
@@ -114,9 +119,27 @@ class RED(TorchTrajectoryModel):
         mu, sig, rho = self._raw(obs_pos, obs_mask, pred_len)
         return torch.cat([mu, sig, rho.unsqueeze(-1)], dim=-1)
 
+    @property
+    def _position_output(self) -> bool:
+        return self.config["output"] == "position"
+
     def _forward(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor, pred_len: int) -> torch.Tensor:
-        """Observed tracks [M, obs, 2] (metres) -> offset Gaussians [M, pred_len, 5] in standardised units."""
+        """Observed tracks [M, obs, 2] (metres) -> Gaussians [M, pred_len, 5] of the future positions' offsets from
+        the last observed position, in displacement units: the outputs themselves (position output), or the
+        cumulative sums of per-step displacement Gaussians."""
+        if self._position_output:
+            return self._steps(obs_pos, obs_mask, pred_len)
         return cumulative_gaussian(*self._raw(obs_pos, obs_mask, pred_len))
+
+    def _metres(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int) -> torch.Tensor:
+        """Gaussians [M, pred_len, 5] of the future positions in metres."""
+        mu, sig, rho = self._raw(obs_pos, obs_mask, pred_len)
+        scale = self._scale()
+        out = (torch.cat([mu * scale, sig * scale, rho[..., None]], dim=-1) if self._position_output
+               else cumulative_gaussian(mu * scale, sig * scale, rho))
+        last = obs_pos[:, -1:] if obs_mask is None else fill_observed(obs_pos, obs_mask)[:, -1:]
+        out[..., :2] += last
+        return out
 
     def _observed(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Observed positions [M, obs, 2] and mask (None when all present) of the agents seen in an observed step,
@@ -138,8 +161,7 @@ class RED(TorchTrajectoryModel):
         pos = batch.pos[sel]
         mask = batch.mask[sel]
         params = self._forward(pos[:, :obs], mask[:, :obs], batch.pred_len)
-        last = pos[:, obs - 1 : obs]
-        fut = (pos[:, obs:] - last) / self._scale()
+        fut = (pos[:, obs:] - pos[:, obs - 1 : obs]) / self._scale()
         fmask = mask[:, obs:]
         nll = bivariate_nll(params, fut)
         return (nll * fmask).sum(), fmask.sum()
@@ -150,11 +172,7 @@ class RED(TorchTrajectoryModel):
         batch = self.prepared(batch, robot_future)
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
-        scale = self._scale()
-        mu, sig, rho = self._raw(pos, mask, batch.pred_len)
-        out = cumulative_gaussian(mu * scale, sig * scale, rho)
-        last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
-        out[..., :2] += last
+        out = self._metres(pos, mask, batch.pred_len)
         if present is None:
             return Prediction(params=out.reshape(b, n, batch.pred_len, 5))
         params = torch.zeros(b * n, batch.pred_len, 5, device=self.device)
@@ -164,16 +182,36 @@ class RED(TorchTrajectoryModel):
 
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
-        """k trajectories [k, B, N, P, 2]: a draw from each step's displacement Gaussian, summed along the path."""
+        """k trajectories [k, B, N, P, 2]: a draw from each step's position Gaussian (position output), or from each
+        step's displacement Gaussian summed along the path (displacement output)."""
         batch = self.prepared(batch, robot_future)
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
-        st = self._steps(pos, mask, batch.pred_len)
-        d = samples(st.cpu(), k, torch.Generator().manual_seed(seed)).to(self.device)
-        last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
-        paths = last + torch.cumsum(d, dim=-2) * self._scale()
+        g = torch.Generator().manual_seed(seed)
+        if self._position_output:
+            paths = samples(self._metres(pos, mask, batch.pred_len).cpu(), k, g).to(self.device)
+        else:
+            st = self._steps(pos, mask, batch.pred_len)
+            d = samples(st.cpu(), k, g).to(self.device)
+            last = pos[:, -1:] if mask is None else fill_observed(pos, mask)[:, -1:]
+            paths = last + torch.cumsum(d, dim=-2) * self._scale()
         if present is None:
             return paths.reshape(k, b, n, batch.pred_len, 2)
         out = torch.zeros(k, b * n, batch.pred_len, 2, device=self.device)
         out[:, present] = paths
         return out.reshape(k, b, n, batch.pred_len, 2)
+
+
+@registry.register("red_disp")
+class REDDisplacement(RED):
+    """Variant: RED whose Gaussians are over the per-step displacement (positions are the cumulative sum), our earlier
+    default, instead of the paper's position output (zoo/red_disp.toml)."""
+
+    display_name = "RED (displacement output)"
+    default_config: ClassVar[dict[str, Any]] = {**RED.default_config, "output": "displacement"}
+
+    def __init__(self, config: dict[str, Any] | None = None):
+        super().__init__(config)
+        if self.config["output"] != "displacement":
+            raise TrajkitError(f"model {self.name!r} is the displacement-output variant: output must stay "
+                               "\"displacement\" (use red for the paper's position output)")

@@ -70,6 +70,36 @@ def load_config(name: str, path: str | Path | None = None, _seen: tuple[str, ...
     return {s: dict(v) for s, v in sections.items()}
 
 
+def base_of(name: str) -> str | None:
+    """The zoo model a variant is built on (its config's `base`), or None for one of the paper's rows."""
+    base = read_toml(config_path(name), "config file").get("base")
+    return base if isinstance(base, str) else None
+
+
+TABLE_ORDER = ("ctrv", "red", "rrnn_vel", "rrnn_pos", "slstm")
+"""The order of the paper's rows in trajkit's tables (any other row without a `base` follows, by name)."""
+
+
+def paper_then_variants() -> list[str]:
+    """Every registered name: the paper's rows (configs without a `base`) in TABLE_ORDER, then the labelled
+    variants, grouped by the paper row they derive from and by name (the order of `trajkit bench --models all`);
+    independent of import order."""
+    kinds = {n: base_of(n) for n in names()}
+
+    def root(n: str) -> str:
+        while kinds.get(n) is not None:
+            n = kinds[n]  # type: ignore[assignment]
+        return n
+
+    def rank(n: str) -> tuple[int, str]:
+        r = root(n)
+        return (TABLE_ORDER.index(r) if r in TABLE_ORDER else len(TABLE_ORDER), r)
+
+    paper = sorted((n for n in kinds if kinds[n] is None), key=rank)
+    variants = sorted((n for n in kinds if kinds[n] is not None), key=lambda n: (*rank(n), n))
+    return paper + variants
+
+
 def load(directory: str | Path, expect_name: str | None = None) -> TrajectoryModel:
     """Load the trained model in `directory`, whichever registered model wrote it (or refuse one not `expect_name`)."""
     meta = read_model_meta(directory, expect_name=expect_name)

@@ -20,7 +20,7 @@ from torch import nn
 
 from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel, chunked_samples
+from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice, check_loss_steps, chunked_samples
 from trajkit.models.gaussian import (
     bivariate_nll,
     cumulative_gaussian,
@@ -66,13 +66,16 @@ class SocialLSTMNet(nn.Module):
     """Position embedding + social-tensor embedding -> shared LSTM cell -> Gaussian head."""
 
     def __init__(self, hidden: int = 128, embed: int = 64, social_embed: int = 64, grid: int = 4, fused: bool = True,
-                 displacement: bool = False):
+                 displacement: bool = False, position_output: bool = False):
         super().__init__()
         self.hidden, self.grid = hidden, grid
         # the embedded input: the standardised position (Alahi et al.), or the last displacement in velocity units
         self.displacement = displacement
-        # inference on the CPU through the fused C++ roll-out (trajkit.models.kernels.fused; position input only)
-        self.fused = fused and not displacement
+        # the head's Gaussian: the next standardised position (Alahi et al.), or the next displacement (velocity units)
+        self.position_output = position_output
+        # inference on the CPU through the fused C++ roll-out (trajkit.models.kernels.fused), written for position
+        # input and displacement output; other forms take the torch path
+        self.fused = fused and not displacement and not position_output
         self.embed = nn.Linear(2, embed)
         self.social = nn.Linear(grid * grid * hidden, social_embed)
         self.cell = nn.LSTMCell(embed + social_embed, hidden)
@@ -119,8 +122,8 @@ class SocialLSTMNet(nn.Module):
         """T0 given steps (pos_std/pos_m [B, N, T0, 2], active [B, N, T0]), then `n_roll` steps fed back with the
         predicted means (or draws); outputs are next displacements in velocity units (`unit` [2]: metres per unit;
         `mean`, `std` [2]: the standardisation, pos_std = (pos_m - mean) / std). With displacement input, `pos_std`
-        holds each step's displacement in velocity units instead (`step_inputs`), and the roll-out feeds back the
-        predicted displacement.
+        holds each step's displacement in velocity units instead (SocialLSTM._inputs), and the roll-out feeds back
+        the predicted displacement; with position output, outputs are next standardised positions.
         Returns raw outputs [B, N, steps, 5] from step `outputs_from` on and the positions fed back [B, N, n_roll, 2]
         (metres)."""
         b, n, t0, _ = pos_std.shape
@@ -159,9 +162,15 @@ class SocialLSTMNet(nn.Module):
             w_m, b_m = self.embed_metres(mean, std)
             for r in range(n_roll):
                 mu = draw(params_from_raw(out), generator, noise[r]) if noise is not None else out[..., :2]
-                x_m = torch.addcmul(x_m, mu, unit)  # metres
+                if self.position_output:  # mu is the next standardised position
+                    x_new = torch.addcmul(mean, mu, std)
+                    step_in = (x_new - x_m) / unit if self.displacement else None
+                else:  # mu is the next step in velocity units
+                    x_new, step_in = torch.addcmul(x_m, mu, unit), mu
+                x_m = x_new  # metres
                 onehot = grid_cells(x_m, None, self.grid, extent, pairs)
-                emb = torch.relu(self.embed(mu) if self.displacement else torch.nn.functional.linear(x_m, w_m, b_m))
+                emb = torch.relu(self.embed(step_in) if self.displacement
+                                 else torch.nn.functional.linear(x_m, w_m, b_m))
                 h, c = step(emb, onehot, persist, h, c)
                 out = self.head(h).view(b, n, 5)
                 outs.append(out[:, :, None])
@@ -205,15 +214,18 @@ class SocialLSTM(TorchTrajectoryModel):
         "neighbourhood": 4.0,  # ... over this many metres, centred on the agent
         "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
         "input": "position",  # the embedded input: "position" (standardised, Alahi et al.) or "displacement"
+        "output": "position",  # the Gaussian: of the next "position" (the paper, section 4.2) or "displacement"
+        "loss_steps": "future",  # "future" (the paper): the loss spans t_obs+1 .. t_pred; "all": every step
     }
 
     def build(self) -> nn.Module:
         c = self.config
-        if c["input"] not in INPUTS:
-            raise TrajkitError(f"model {self.name!r}: [model] input must be one of {', '.join(INPUTS)}, "
-                               f"got {c['input']!r}")
+        check_choice(self.name, c, "input", INPUTS)
+        check_choice(self.name, c, "output", OUTPUTS)
+        check_loss_steps(self.name, c)
         return SocialLSTMNet(int(c["hidden"]), int(c["embed"]), int(c["social_embed"]), int(c["grid"]),
-                             fused=bool(c["fused"]), displacement=c["input"] == "displacement")
+                             fused=bool(c["fused"]), displacement=c["input"] == "displacement",
+                             position_output=c["output"] == "position")
 
     def _inputs(self, pos: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """What each step embeds [B, N, T, 2]: the standardised position, or the displacement since the previous
@@ -233,7 +245,8 @@ class SocialLSTM(TorchTrajectoryModel):
         self.extra["motion_std"] = displacement_scale(train)
 
     def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Teacher-forced NLL of every next displacement of agents present in >= 50% of the observed steps:
+        """Teacher-forced NLL of each next position (or displacement, with output = "displacement") of agents
+        present in >= 50% of the observed steps, over the future steps (every step with loss_steps = "all"):
         (sum, count)."""
         t = batch.pos.shape[2]
         inp = self._inputs(batch.pos, batch.mask)
@@ -242,7 +255,13 @@ class SocialLSTM(TorchTrajectoryModel):
         p = params_from_raw(raw)
         counted = batch.mask[:, :, : batch.obs_len].sum(dim=-1) >= min_target_steps(batch.obs_len)
         valid = batch.mask[:, :, :-1] & batch.mask[:, :, 1:] & counted[..., None]
-        nll = bivariate_nll(p, (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit())
+        if self.config["loss_steps"] == "future":  # output t predicts step t + 1: the future is t + 1 >= obs_len
+            valid[:, :, : batch.obs_len - 1] = False
+        if self.config["output"] == "position":
+            target = (batch.pos[:, :, 1:] - self.mean_t) / self.std_t
+        else:
+            target = (batch.pos[:, :, 1:] - batch.pos[:, :, :-1]) / self._unit()
+        nll = bivariate_nll(p, target)
         return (nll * valid).sum(), valid.sum()
 
     def _rollout(self, batch: Batch, sample: bool = False, generator: torch.Generator | None = None
@@ -256,13 +275,18 @@ class SocialLSTM(TorchTrajectoryModel):
                                 n_roll=pred - 1, roll_active=last, unit=self._unit(), std=self.std_t, mean=self.mean_t,
                                 outputs_from=obs - 1,
                                 sample=sample, generator=generator)
-        p = params_from_raw(raw)  # [B, N, P, 5] displacement Gaussians, velocity units
-        unit = self._unit()
+        p = params_from_raw(raw)  # [B, N, P, 5] next-position (standardised) or displacement (velocity units)
         step = draw(p[:, :, -1], generator) if sample else p[:, :, -1, :2]
-        final = (fed[:, :, -1] if pred > 1 else pos_m[:, :, -1]) + step * unit
-        path = torch.cat([fed, final[:, :, None]], dim=2)  # [B, N, P, 2] metres
-        cov = cumulative_gaussian(p[..., :2] * unit, p[..., 2:4] * unit, p[..., 4])
-        params = torch.cat([path, cov[..., 2:]], dim=-1)
+        if self.config["output"] == "position":
+            final = step * self.std_t + self.mean_t
+            path = torch.cat([fed, final[:, :, None]], dim=2)  # [B, N, P, 2] metres
+            params = torch.cat([path, p[..., 2:4] * self.std_t, p[..., 4:]], dim=-1)
+        else:
+            unit = self._unit()
+            final = (fed[:, :, -1] if pred > 1 else pos_m[:, :, -1]) + step * unit
+            path = torch.cat([fed, final[:, :, None]], dim=2)  # [B, N, P, 2] metres
+            cov = cumulative_gaussian(p[..., :2] * unit, p[..., 2:4] * unit, p[..., 4])
+            params = torch.cat([path, cov[..., 2:]], dim=-1)
         params = torch.where(last[..., None, None], params, default_params(b, n, pred, batch.pos))
         return params, path * last[..., None, None]
 
@@ -283,16 +307,32 @@ class SocialLSTM(TorchTrajectoryModel):
                                lambda sub: self._rollout(repeat_batch(sub, k), sample=True, generator=g)[1])
 
 
-@registry.register("slstm_dispin")
-class SocialLSTMDisplacement(SocialLSTM):
-    """Variant: Social-LSTM embedding each step's displacement instead of its position (as the Trajnet++ S-LSTM
-    does); everything else is SLSTM's (zoo/slstm_dispin.toml, card zoo/slstm_dispin.md)."""
+@registry.register("slstm_disp")
+class SocialLSTMDisplacementOutput(SocialLSTM):
+    """Variant: Social-LSTM whose Gaussian is over the next displacement (positions are the cumulative sum,
+    covariances add), as the Trajnet++ implementation, instead of the next position (zoo/slstm_disp.toml)."""
 
-    display_name = "SLSTM (displacement input)"
-    default_config: ClassVar[dict[str, Any]] = {**SocialLSTM.default_config, "input": "displacement", "fused": False}
+    display_name = "SLSTM (displacement output)"
+    default_config: ClassVar[dict[str, Any]] = {**SocialLSTM.default_config, "output": "displacement"}
+
+    def __init__(self, config: dict[str, Any] | None = None):
+        super().__init__(config)
+        if self.config["output"] != "displacement":
+            raise TrajkitError(f"model {self.name!r} is the displacement-output variant: output must stay "
+                               "\"displacement\" (use slstm for the paper's position output)")
+
+
+@registry.register("slstm_dispin")
+class SocialLSTMDisplacement(SocialLSTMDisplacementOutput):
+    """Variant: slstm_disp embedding each step's displacement instead of its position: displacement in and out, the
+    Trajnet++ S-LSTM's form (zoo/slstm_dispin.toml, card zoo/slstm_dispin.md)."""
+
+    display_name = "SLSTM (displacement in and out)"
+    default_config: ClassVar[dict[str, Any]] = {**SocialLSTMDisplacementOutput.default_config,
+                                                "input": "displacement", "fused": False}
 
     def __init__(self, config: dict[str, Any] | None = None):
         super().__init__(config)
         if self.config["input"] != "displacement":
             raise TrajkitError(f"model {self.name!r} is the displacement-input variant: input must stay "
-                               "\"displacement\" (use slstm for the position input)")
+                               "\"displacement\" (use slstm_disp for the position input)")

@@ -65,7 +65,7 @@ class TrainConfig:
     batch_size: int = 64
     lr: float = 3e-3
     clip_norm: float = 10.0
-    patience: int = 5
+    patience: int = 5  # epochs without a better validation loss before stopping; 0: never stop early
     seed: int = 0
     device: str = "cpu"
     max_train_windows: int | None = None
@@ -246,7 +246,7 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
     """The epochs from `run.start_epoch`: train, validate, keep the best state, stop early; with `out`, a
     checkpoint and the log after every epoch. Updates `run`."""
     for epoch in range(run.start_epoch, cfg.epochs):
-        if run.bad_epochs >= cfg.patience:
+        if cfg.patience and run.bad_epochs >= cfg.patience:  # patience 0: no early stopping (the paper)
             break
         t0 = time.perf_counter()
         train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)

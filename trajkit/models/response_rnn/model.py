@@ -10,7 +10,7 @@ import torch
 
 from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel, chunked_samples
+from trajkit.models.base import TorchTrajectoryModel, check_loss_steps, chunked_samples
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, default_params, draw, params_from_raw
 from trajkit.models.motion import displacement_scale
 from trajkit.models.response_rnn.graph import GraphInputs, batch_graph, node_index, type_lookup
@@ -105,9 +105,10 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
                         vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
-                        ) -> tuple[torch.Tensor, torch.Tensor]:
+                        future_only: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Training loss terms (sum, count): each step t of the window predicts step t+1 from the true positions up to t
-    (teacher forcing).
+    (teacher forcing). `future_only` (the paper, Eq. 9-10): only the predictions of the future steps
+    t_obs+1 .. t_pred count; else every step of the window does.
 
     NLL of positions (RRNN-Pos) or of displacements weighted by alpha = 1 above `slow_speed` m/s and `slow_weight`
     below (RRNN-Vel); only agents present in at least 50% of the observed steps count.
@@ -121,6 +122,8 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     present = batch.mask[wb, wi].transpose(0, 1)  # [T, Nn]
     counted = batch.mask[wb, wi, : batch.obs_len].sum(dim=1) >= min_target_steps(batch.obs_len)  # [Nn]
     valid = present[:-1] & present[1:] & counted[None]
+    if future_only:  # output t predicts step t + 1: the future steps are t + 1 >= obs_len
+        valid[: batch.obs_len - 1] = False
     x = (x_m - mean) / std
     # outputs that are steps (RRNN-Vel, residual RRNN-Pos) are scored on the step in velocity units; for the residual
     # form that is the position NLL up to a constant
@@ -170,7 +173,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "zero_robot": False,  # ablation: no edge to the robot, so neither its plan nor its presence is seen
         "impl": "grouped",  # "grouped": one call for all type pairs per step; "loop": one call per type pair
         "fused": True,  # predictions on the CPU run the fused C++ roll-out (same numbers, fewer calls)
-        "residual": True,  # RRNN-Pos: the mean is the current position + the output (False: absolute positions)
+        "residual": False,  # RRNN-Pos: False (the paper, Eq. 9): absolute positions; True: current position + output
+        "loss_steps": "future",  # "future" (the paper): the loss spans t_obs+1 .. t_pred; "all": every step
         "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
         "slow_weight": 0.2,  # ... weigh this much
     }
@@ -186,6 +190,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         return types, fb
 
     def build(self) -> torch.nn.Module:
+        check_loss_steps(self.name, self.config)
         types, fb = self._types()
         self._lookup = type_lookup(types, fb)
         c = self.config
@@ -223,9 +228,11 @@ class _ResponseRNNModel(TorchTrajectoryModel):
                 "zero_robot": bool(self.config["zero_robot"])}
 
     def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Teacher-forced NLL over every step of the window (see teacher_forced_loss): (sum, count)."""
+        """Teacher-forced NLL of the future steps (or, with loss_steps = "all", of every step; see
+        teacher_forced_loss): (sum, count)."""
         return teacher_forced_loss(self.net, batch, **self._args(), slow_speed=float(self.config["slow_speed"]),
-                                   slow_weight=float(self.config["slow_weight"]))
+                                   slow_weight=float(self.config["slow_weight"]),
+                                   future_only=self.config["loss_steps"] == "future")
 
     @torch.inference_mode()
     def predict(self, batch: Batch, robot_future: torch.Tensor | None = None) -> Prediction:
@@ -259,6 +266,25 @@ class RRNNPos(_ResponseRNNModel):
 
     display_name = "RRNN-Pos"
     velocity = False
+
+
+@registry.register("rrnn_pos_res")
+class RRNNPosResidual(RRNNPos):
+    """Variant: RRNN-Pos whose mean is the current position plus the output (residual = true; zoo/rrnn_pos_res.toml),
+    so its loss is RRNN-Vel's with alpha = 1: our earlier default, kept to measure what the paper's absolute form
+    costs."""
+
+    display_name = "RRNN-Pos (residual)"
+    default_config: ClassVar[dict[str, Any]] = {**RRNNPos.default_config, "residual": True}
+
+
+@registry.register("rrnn_vel_allsteps")
+class RRNNVelAllSteps(RRNNVel):
+    """Variant: RRNN-Vel whose loss spans every step of the window, observed ones included (loss_steps = "all";
+    zoo/rrnn_vel_allsteps.toml): our earlier default, kept to measure what the paper's future-only loss changes."""
+
+    display_name = "RRNN-Vel (all-step loss)"
+    default_config: ClassVar[dict[str, Any]] = {**RRNNVel.default_config, "loss_steps": "all"}
 
 
 @registry.register("rrnn_vel_norobot")
