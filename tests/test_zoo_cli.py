@@ -142,6 +142,10 @@ def test_device_cuda_without_cuda_is_an_error(data, tmp_path):
     r = _run("train", "--model", "red", "--data", str(data), "--out", str(tmp_path / "o"), "--device", "cuda",
              "--epochs", "1")
     assert r.exit_code == 2 and "no CUDA device is available" in r.output
+    trained = _run("train", "--model", "red", "--data", str(data), "--out", str(tmp_path / "c"), "--epochs", "1")
+    assert trained.exit_code == 0, trained.output
+    r = _run("evaluate", "--model-dir", str(tmp_path / "c"), "--data", str(data), "--device", "cuda")
+    assert r.exit_code == 2 and "no CUDA device is available" in r.output, r.output
 
 
 def test_every_documented_command_is_registered():

@@ -49,10 +49,14 @@ def train_named(name: str, data: str | Path, obs_len: int, pred_len: int, out: s
 
 
 def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test", k: int = 20,
-                   max_windows: int | None = None, seed: int = 0, out: str | Path | None = None) -> str:
-    """`trajkit evaluate`: load the model in `model_dir`, evaluate it on a split of `data`; return Markdown."""
+                   max_windows: int | None = None, seed: int = 0, out: str | Path | None = None,
+                   device: str = "cpu") -> str:
+    """`trajkit evaluate`: load the model in `model_dir` onto `device`, evaluate it on a split of `data`; return
+    Markdown."""
 
     model = registry.load(model_dir)
+    if hasattr(model, "to"):
+        model.to(device)
     hz = getattr(model, "horizon", {}) or {}
     if not {"obs_len", "pred_len"} <= set(hz):
         raise TrajkitError(f"{model_dir}: model records no horizon (obs_len, pred_len): was it trained?")

@@ -224,12 +224,14 @@ def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str,
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the window subsample (--max-windows) and of the samples.")
 @click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
+@click.option("--device", default="cpu", show_default=True, help="Where the model predicts (cpu, cuda).")
 def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
-                 out: str | None) -> None:
+                 out: str | None, device: str) -> None:
     """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE by dataset, agent type and close range)."""
     from trajkit.app import evaluate_named
 
-    click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out), nl=False)
+    click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out,
+                              device=device), nl=False)
 
 
 @main.command("bench")
@@ -256,17 +258,21 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @click.option("--max-test-windows", type=click.IntRange(min=1), default=None,
               help="Score a seeded draw of at most this many test windows per horizon (default: all; --quick: 128).")
 @click.option("--k", type=click.IntRange(min=0), default=20, show_default=True,
-              help="Samples per window for best-of-k (0: skip minADE/minFDE).")
+              help="Sampled roll-outs per window: the paper's ADE/FDE are their mean, minADE/minFDE their best "
+                   "(0: no sampling; tables then lead with the mean-feedback ADE/FDE).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Train every model data-parallel over this many local processes (default: each config's, 1).")
 def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
               cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None,
-              max_val_windows: int | None, max_test_windows: int | None, k: int) -> None:
+              max_val_windows: int | None, max_test_windows: int | None, k: int, workers: int | None) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
     from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
     cfg = BenchConfig(data=data, models=parse_models(models_spec),
                       horizons=parse_horizons(horizons, any_length=obs is not None), quick=quick, out=out, cache=cache,
                       seed=seed, device=device, epochs=epochs, max_train_windows=max_train_windows, obs=obs,
-                      protocol=protocol, max_val_windows=max_val_windows, max_test_windows=max_test_windows, k=k)
+                      protocol=protocol, max_val_windows=max_val_windows, max_test_windows=max_test_windows, k=k,
+                      workers=workers)
     report = run_bench(cfg)
     click.echo(report["markdown"])
     click.echo(timings_markdown(report["timings"]))

@@ -54,6 +54,7 @@ class BenchConfig:
     obs: int | None = None  # observed steps; None: the paper's pairing of each horizon (HORIZONS)
     protocol: str = "folds"  # one of protocols.PROTOCOLS
     max_test_windows: int | None = None  # a seeded draw of at most this many test windows (per fold and horizon)
+    workers: int | None = None  # training processes (TrainConfig.workers); None: each config's own (default 1)
 
     def window_spec(self, pred: int) -> WindowSpec:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
@@ -146,7 +147,8 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     splits = fold.splits
     sections = registry.load_config(name)
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
-                            max_train_windows=cfg.max_train_windows, max_val_windows=cfg.max_val_windows)
+                            max_train_windows=cfg.max_train_windows, max_val_windows=cfg.max_val_windows,
+                            workers=cfg.workers)
     spec = asdict(splits.train.spec)
     cls = registry.get(name)
     # the config with every default filled in

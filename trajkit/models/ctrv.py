@@ -117,8 +117,8 @@ class CTRV(TrajectoryModel):
         for batch in sub.batches(512):
             mean, _ = self._mean(batch)
             obs = batch.obs_len
-            sel = (batch.target[..., None] & batch.mask[:, :, obs:]).numpy()  # [B, N, P]
-            r = batch.pos[:, :, obs:].numpy() - mean
+            sel = (batch.target[..., None] & batch.mask[:, :, obs:]).cpu().numpy()  # [B, N, P]
+            r = batch.pos[:, :, obs:].cpu().numpy() - mean
             s2 += (r**2 * sel[..., None]).sum(axis=(0, 1))
             sxy += (r[..., 0] * r[..., 1] * sel).sum(axis=(0, 1))
             cnt += sel.sum(axis=(0, 1))

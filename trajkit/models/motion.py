@@ -29,7 +29,7 @@ def displacement_scale(train: object, max_windows: int = 4000, seed: int = 0) ->
         m = batch.mask[:, :, :obs]
         both = m[..., 1:] & m[..., :-1] & batch.target[..., None]
         d = batch.pos[:, :, 1:obs] - batch.pos[:, :, : obs - 1]
-        parts.append(d[both].numpy())
+        parts.append(d[both].cpu().numpy())
     d = np.concatenate(parts) if parts else np.zeros((0, 2))
     rms = np.sqrt((d**2).mean(axis=0)) if len(d) else np.ones(2)
     return [float(max(s, 1e-3)) for s in rms]

@@ -128,7 +128,7 @@ class SocialLSTMNet(nn.Module):
         (metres)."""
         b, n, t0, _ = pos_std.shape
         noise = roll_noise((n_roll, b, n), sample, generator, pos_std)
-        if self.fused and fused.applies(pos_std):
+        if self.fused and fused.applies(pos_std, self):
             return self._run_fused(pos_std, pos_m, active, extent, n_roll, roll_active, unit, std, mean, outputs_from,
                                    noise)
         cells = grid_cells(pos_m.transpose(1, 2), active.transpose(1, 2), self.grid, extent)  # [B, T0, N, N, C]

@@ -112,9 +112,11 @@ def cell_applies(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype == torch.float32 and ops() is not None
 
 
-def applies(x: torch.Tensor) -> bool:
-    """Whether a fused roll-out (no backward) may run on `x`: as `cell_applies`, with autograd off."""
-    return not torch.is_grad_enabled() and cell_applies(x)
+def applies(x: torch.Tensor, net: torch.nn.Module | None = None) -> bool:
+    """Whether a fused roll-out (no backward) may run on `x` (and the weights of `net`): as `cell_applies`, with
+    autograd off, and every weight on the CPU too (the C++ reads host memory; a CUDA weight takes the torch path)."""
+    return (not torch.is_grad_enabled() and cell_applies(x)
+            and (net is None or all(p.device.type == "cpu" for p in net.parameters())))
 
 
 def build_error() -> str | None:

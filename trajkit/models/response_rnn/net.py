@@ -135,7 +135,7 @@ class ResponseRNNNet(torch.nn.Module):
             keep_in = torch.where(plan.spatial, in_keep[last], bank.real.to(pos.dtype))[:, None] * in_scale
             return ew_in * keep_in[:, :, None]
 
-        if self.fused and not (keep_state and n_roll) and fused.applies(pos):
+        if self.fused and not (keep_state and n_roll) and fused.applies(pos, self):
             roll = []
             if n_roll:
                 assert robot_roll is not None
