@@ -53,11 +53,35 @@ def read_run(folder: Path) -> Run:
     return Run(label=re.sub(r"-[0-9a-f]{16}$", "", folder.name), epochs=epochs)  # a bench cache key says nothing
 
 
+def report_runs(path: Path) -> list[Run]:
+    """The trained runs of a bench report (`table1.json`): its models' cache folders, labelled by model, horizon and
+    held-out group (models without training, such as CTRV, have no log and are skipped)."""
+    try:
+        timings = json.loads(path.read_text())["timings"]
+        dirs = [(t, Path(t["cache_dir"])) for t in timings]
+    except (ValueError, KeyError, TypeError):
+        raise TrajkitError(f"{path}: not a trajkit bench report (table1.json with timings)") from None
+    runs = []
+    for t, d in dirs:
+        if (d / LOG_FILE).is_file():
+            run = read_run(d)
+            run.label = f"{t['model']} h{t['horizon']}" + (f" {t['held_out']}" if t.get("held_out") else "")
+            runs.append(run)
+    return runs
+
+
 def find_runs(paths: list[str | Path]) -> list[Run]:
-    """The runs under `paths`: each a run folder (it holds train_log.jsonl) or a folder of run folders (a bench
-    cache, `OUT/models`), in name order; an error when a path holds none."""
+    """The runs under `paths`: each a run folder (it holds train_log.jsonl), a folder of run folders (a bench
+    cache, `OUT/models`, in name order) or a bench report (`table1.json`: the runs it used); an error when a path
+    holds none."""
     runs: list[Run] = []
     for p in map(Path, paths):
+        if p.is_file() and p.suffix == ".json":
+            found_runs = report_runs(p)
+            if not found_runs:
+                raise TrajkitError(f"{p}: the report's models have no training logs (none was trained)")
+            runs.extend(found_runs)
+            continue
         if (p / LOG_FILE).is_file():
             runs.append(read_run(p))
             continue
@@ -72,9 +96,9 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
 def summary_markdown(runs: list[Run]) -> str:
     """One row per run: epochs, best epoch and validation loss, last validation loss, and whether it converged."""
     rows = [[r.label, len(r.epochs), r.best["epoch"], f"{r.best['val_loss']:.3f}", f"{r.epochs[-1]['val_loss']:.3f}",
-             "no: best at the last epoch" if r.still_improving else "yes (validation no longer improving)"]
+             "not yet: best at the last epoch" if r.still_improving else "validation stopped improving"]
             for r in runs]
-    return markdown.table(["run", "epochs", "best epoch", "best val loss", "last val loss", "converged"], rows,
+    return markdown.table(["run", "epochs", "best epoch", "best val loss", "last val loss", "converged?"], rows,
                           align=["---", "---:", "---:", "---:", "---:", "---"], fmt=str)
 
 
@@ -85,6 +109,7 @@ def plot_runs(runs: list[Run], out: str | Path, title: str = "") -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     cols = min(3, len(runs))
     rows = -(-len(runs) // cols)
@@ -96,6 +121,7 @@ def plot_runs(runs: list[Run], out: str | Path, title: str = "") -> Path:
         ax.plot([r.best["epoch"]], [r.best["val_loss"]], "o", color="tab:orange")
         ax.set_title(r.label if len(r.label) <= 40 else r.label[:37] + "...", fontsize=8)
         ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel("loss (NLL)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(runs):]:
