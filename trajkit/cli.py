@@ -234,6 +234,34 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
                               device=device), nl=False)
 
 
+@main.command("respond")
+@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder of a trained model.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
+@click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
+@click.option("--at", "at", required=True, type=float, help="Time (s, t = frame / grid rate): the window whose last "
+              "observed step is nearest it is shown.")
+@click.option("--paths", default="actual,keep,left,right,stop", show_default=True,
+              help="Robot paths, separated by commas: actual, keep, left, right, stop, faster, slower, or a path of "
+                   "--paths-file.")
+@click.option("--paths-file", type=click.Path(path_type=str), default=None,
+              help="CSV with columns path,step,x,y (step 1..pred_len, world metres); its paths are added.")
+@click.option("--k", type=click.IntRange(min=0), default=20, show_default=True, help="Samples per path (0: none).")
+@click.option("--turn-deg", type=float, default=30.0, show_default=True,
+              help="Heading change of left/right over the horizon (degrees).")
+@click.option("--root", type=click.Path(path_type=str), default=None,
+              help="The dataset's raw folder, for its reference image (default: $TRAJKIT_DATA/<dataset>).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the samples.")
+@click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for response.{png,svg,json,parquet}")
+def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, paths_file: str | None, k: int,
+                turn_deg: float, root: str | None, seed: int, out: str) -> None:
+    """How a model predicts the agents of one scene to respond to candidate robot futures (after the paper's Fig. 4):
+    a figure, the predictions and a Markdown summary."""
+    from trajkit.eval.respond import run_respond
+
+    click.echo(run_respond(model_dir, data, scene, at, out, paths=_csv_list(paths) or [], paths_file=paths_file, k=k,
+                           turn_deg=turn_deg, root=root, seed=seed))
+
+
 @main.command("bench")
 @click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
@@ -284,8 +312,8 @@ def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, proto
 @click.option("--out", required=True, type=click.Path(path_type=str), help="PNG file to write.")
 @click.option("--title", default="", help="Figure title.")
 def curves_cmd(runs: tuple[str, ...], out: str, title: str) -> None:
-    """Learning curves of trained runs (a `trajkit train --out` folder, or a bench cache such as out/bench/models):
-    one PNG, and a Markdown table of whether each run converged."""
+    """Learning curves of trained runs (a `trajkit train --out` folder, a bench cache such as out/bench/models, or a
+    bench report out/bench/table1.json): one PNG, and a Markdown table of whether each run converged."""
     from trajkit.eval.curves import find_runs, plot_runs, summary_markdown
 
     found = find_runs(list(runs))
