@@ -42,7 +42,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 NO_CUDA = "no CUDA device: gpu_check is ready but was not run"
 EXIT_FAILED, EXIT_NO_CUDA, EXIT_BUDGET = 1, 3, 4
-MODELS = ("rrnn_vel", "slstm")
+MODELS = ("rrnn_vel", "slstm", "slstm_disp")  # slstm_disp: the form the fused CPU roll-out implements
 OBS, PRED = 12, 8  # the paper's shortest horizon (15 Hz: 0.8 s observed, 0.53 s predicted)
 
 

@@ -59,10 +59,26 @@ def test_paper_loss_ignores_the_observed_steps_targets(make, module, axis, batch
             torch.testing.assert_close(moved, plain, rtol=0, atol=0)
         else:
             assert float(moved) > float(plain) + 1.0
-    # the future span counts only the predicted steps' transitions
+    # the future span counts only the predicted steps' transitions, and the first predicted step is in it
     n_future = make(loss_steps="future").loss_terms(b)[1]
     n_all = make(loss_steps="all").loss_terms(b)[1]
     assert 0 < int(n_future) < int(n_all)
+    model = make(loss_steps="future")
+    with torch.no_grad():
+        plain = model.loss_terms(b)[0]
+        for first in (b.obs_len - 1, b.pos.shape[2] - 2):  # outputs predicting t_obs+1 and t_pred
+            with monkeypatch.context() as mp:
+                real = module.bivariate_nll
+
+                def one(params, target, first=first, real=real):
+                    target = target.clone()
+                    idx = [slice(None)] * target.dim()
+                    idx[axis] = first
+                    target[tuple(idx)] += 3.0
+                    return real(params, target)
+
+                mp.setattr(module, "bivariate_nll", one)
+                assert float(model.loss_terms(b)[0]) > float(plain) + 1e-3, first
 
 
 def test_rrnn_pos_outputs_absolute_positions_and_the_variant_a_step():
@@ -194,3 +210,57 @@ def test_learning_curves_command(tmp_path):
     assert not (tmp_path / "d.png").exists()
     r = CliRunner().invoke(main, ["curves", str(tmp_path / "c.png"), "--out", str(tmp_path / "e.png")])
     assert r.exit_code == 2 and "no train_log.jsonl" in r.output
+
+
+@pytest.mark.parametrize("name", ["rrnn_vel", "slstm_disp"])
+def test_the_paper_ade_is_the_mean_over_roll_outs_that_feed_back_draws(name):
+    """evaluate_model's ade/fde are the means of the k sampled roll-outs' errors; each roll-out feeds back its own
+    draws, so a sampled path's later steps depend on its earlier draws (it is no independent draw per step)."""
+    from trajkit.eval import metrics
+    from trajkit.eval.evaluation import evaluate_model
+
+    model = _model(RRNNVel) if name == "rrnn_vel" else _slstm(output="displacement")
+    b = _mixed_batch() if name == "rrnn_vel" else crowd_batch(3, 4, 5, 6, seed=3)
+    b.dataset, b.scene = ["synth"] * b.size, ["s"] * b.size  # generated batches carry no provenance
+    b.start_frame = torch.zeros(b.size, dtype=torch.long)
+    b.agent_id = torch.arange(b.pos.shape[1]).expand(b.size, -1).clone()
+
+    class One:
+        hz = b.hz
+
+        def batches(self, size):
+            yield b
+
+        def n_batches(self, size):
+            return 1
+
+    model.horizon = {"obs_len": b.obs_len, "pred_len": b.pred_len, "hz": b.hz}
+    rec = evaluate_model(model, One(), k=6, seed=11)
+    with torch.no_grad():
+        s = model.sample(b, 6, seed=11)
+    sel = b.target & b.mask[:, :, -1]
+    gt, fm = b.pos[:, :, b.obs_len:][sel], b.mask[:, :, b.obs_len:][sel]
+    want = torch.stack([metrics.ade(x[sel], gt, fm) for x in s]).mean(0).numpy()
+    np.testing.assert_allclose(rec["ade"].to_numpy(), want, rtol=1e-5, atol=1e-6)
+    # fed back: the mean roll-out from a sampled path's first step differs from the mean roll-out from the mean
+    with torch.no_grad():
+        mean_path = model.predict(b).params[..., :2]
+    first_moved = (s[:, :, :, 0] - mean_path[None, :, :, 0]).norm(dim=-1)[:, sel]
+    later = (s[:, :, :, -1] - mean_path[None, :, :, -1]).norm(dim=-1)[:, sel]
+    assert float(first_moved.mean()) > 0 and float(later.mean()) > float(first_moved.mean())
+
+
+def test_a_model_saved_before_the_paper_forms_loads_as_what_it_was(tmp_path):
+    """A model.json without the keys issue 12 added loads with the form it was trained with (legacy_config)."""
+    import json
+
+    model = registry.get("red_disp")({"hidden": 8, "embed": 4})
+    model.net = model.build()
+    model.horizon = {"obs_len": 5, "pred_len": 4, "hz": 15.0}
+    model.save(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    meta["name"] = "red"
+    del meta["config"]["output"]  # as written before the key existed
+    (tmp_path / "m" / "model.json").write_text(json.dumps(meta))
+    assert registry.load(tmp_path / "m").config["output"] == "displacement"
+    assert registry.get("red")().config["output"] == "position"  # a new one is the paper's

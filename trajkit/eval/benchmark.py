@@ -153,7 +153,8 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     cls = registry.get(name)
     # the config with every default filled in
     resolved = check_config(name, cls.default_config, sections["model"], types=cls.config_types)
-    split_id = {**spec, "protocol": cfg.protocol, "held_out": fold.name}
+    # the paper protocol trains on the folds protocol's windows with the same settings: the same models
+    split_id = {**spec, "protocol": "folds" if cfg.protocol == "paper" else cfg.protocol, "held_out": fold.name}
     key = cache_key(name, resolved, tcfg.identity(), split_id, splits.train.data_hash, package_hash())
     held = f"-{fold.name.lower()}" if fold.name else ""
     target = cache / f"{name}-o{spec['obs_len']}p{spec['pred_len']}{held}-{key}"
@@ -234,7 +235,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
               "horizons": cfg.horizons, "results": results, "timings": timings}
     lead = (f"mean of k = {cfg.k} roll-outs feeding back draws (the paper's protocol)" if cfg.k
             else "not computed (k = 0: no sampling)")
-    md = table_markdown(table) + (f"\nADE / FDE: {lead}; (mean fb): the roll-out feeding back the means. Scored: "
+    md = table_markdown(table) + (f"\nADE / FDE: {lead}; minADE / minFDE: the best of them; (mean fb): the roll-out "
+                                  "feeding back the means. Scored: "
                                   "targets present at the final step (docs/metrics.md).\n")
     if departures is not None:
         md += ("\nProtocol: the paper's (each zoo config's [train] as is; sampled roll-outs)"
@@ -252,7 +254,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
 
 def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> pd.DataFrame:
     """Table 1 layout: one row per model (display name first), per dataset and horizon the paper's ADE and FDE (m;
-    mean over k roll-outs feeding back draws, NaN when k = 0), then the mean-feedback ADE and FDE (labelled)."""
+    mean over k roll-outs feeding back draws, NaN when k = 0), their best-of-k, then the mean-feedback ADE and FDE
+    (labelled)."""
     df = pd.DataFrame(results)
     datasets = sorted(df["dataset"].unique()) if len(df) else []
     rows = []
@@ -262,8 +265,9 @@ def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]
         for ds in datasets:
             for h in horizons:
                 sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h)]
-                for m in ("ade", "fde", "ade_mean_fb", "fde_mean_fb"):
-                    label = m.upper() if "_" not in m else f"{m[:3].upper()} (mean fb)"
+                for m in ("ade", "fde", "min_ade", "min_fde", "ade_mean_fb", "fde_mean_fb"):
+                    label = {"min_ade": "minADE", "min_fde": "minFDE"}.get(m) or (
+                        m.upper() if "_" not in m else f"{m[:3].upper()} (mean fb)")
                     row[f"{ds} {h} {label}"] = float(sel[m].iloc[0]) if len(sel) else float("nan")
         rows.append(row)
     return pd.DataFrame(rows)

@@ -54,6 +54,10 @@ class TrajectoryModel(ABC):
     """Hyper-parameters and their defaults; a config's keys are typed like these (trajkit.core.config)."""
     config_types: ClassVar[dict[str, Any]] = {}
     """Types of config keys whose default cannot show it (an empty list), e.g. {"types": list[str]}."""
+    legacy_config: ClassVar[dict[str, Any]] = {}
+    """Config keys added after models were saved, with the value that gives a model saved without them the form it
+    was trained with (issue 12 made the paper's forms the defaults: e.g. RED saved before has output
+    "displacement"), so an old model folder loads as what it is, not as today's default."""
     reads_robot_plan: ClassVar[bool] = False
     """Whether predictions depend on the controlled agent's planned future (`robot_future`); tests hold every
     model to its word (ResponseRNN does, the baselines do not)."""
@@ -269,7 +273,9 @@ class TorchTrajectoryModel(TrajectoryModel):
     def load(cls, directory: str | Path) -> TorchTrajectoryModel:
         """Read a model written by `save`; refuse one of another model, or weights that do not fit the config."""
         meta = read_model_meta(directory, expect_name=cls.name)
-        model = cls(meta.get("config"))
+        saved = dict(meta.get("config") or {})
+        # a key the saved config lacks was added later: the model then had the form that key's legacy value names
+        model = cls({**{k: v for k, v in cls.legacy_config.items() if k not in saved}, **saved})
         model.horizon = read_horizon(meta.get("horizon", {}))
         model.stats = meta["stats"]
         model.extra = meta.get("extra", {})

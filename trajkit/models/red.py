@@ -38,7 +38,8 @@ class _FixedHorizon(nn.Module):
 
 
 class _REDNet(nn.Module):
-    """Encoder LSTM -> decoder LSTM -> per-step (mu, log sigma, rho) of the standardised displacement."""
+    """Encoder LSTM -> decoder LSTM -> per-step (mu, log sigma, rho): of the offset from the last observed position
+    (position output) or of the step (displacement output), in displacement units."""
 
     def __init__(self, hidden: int, layers: int, embed: int):
         super().__init__()
@@ -61,6 +62,7 @@ class RED(TorchTrajectoryModel):
 
     display_name = "RED"
     default_config: ClassVar[dict[str, Any]] = {"hidden": 64, "layers": 2, "embed": 32, "output": "position"}
+    legacy_config: ClassVar[dict[str, Any]] = {"output": "displacement"}  # before issue 12
 
     def build(self) -> nn.Module:
         check_choice(self.name, self.config, "output", OUTPUTS)
@@ -105,8 +107,9 @@ class RED(TorchTrajectoryModel):
 
     def _raw(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Observed tracks [M, obs, 2] (metres; mask None = all present) -> per-step displacement Gaussians in
-        standardised units: means [M, P, 2], sigmas [M, P, 2], rho [M, P]."""
+        """Observed tracks [M, obs, 2] (metres; mask None = all present) -> the network's per-step Gaussians in
+        displacement units (offsets from the last observed position, or steps: see `output`): means [M, P, 2],
+        sigmas [M, P, 2], rho [M, P]."""
         filled = obs_pos if obs_mask is None else fill_observed(obs_pos, obs_mask)
         disp = (filled[:, 1:] - filled[:, :-1]) / self._scale()
         fast = getattr(self, "_optimised", False) and not torch.is_grad_enabled() and not self.net.training
@@ -115,7 +118,7 @@ class RED(TorchTrajectoryModel):
         return p[..., :2], p[..., 2:4], p[..., 4]
 
     def _steps(self, obs_pos: torch.Tensor, obs_mask: torch.Tensor | None, pred_len: int) -> torch.Tensor:
-        """Per-step displacement Gaussians [M, pred_len, 5] in standardised units."""
+        """The network's per-step Gaussians [M, pred_len, 5] in displacement units (see `_raw`)."""
         mu, sig, rho = self._raw(obs_pos, obs_mask, pred_len)
         return torch.cat([mu, sig, rho.unsqueeze(-1)], dim=-1)
 

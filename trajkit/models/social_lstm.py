@@ -3,12 +3,13 @@ the neighbours' hidden states on an occupancy grid around each agent.
 
 Vectorised over all agents of all windows: one LSTM-cell call per time step for the whole batch; the pooling is a
 one-hot grid-cell tensor [B, N, N, G*G] contracted with the hidden states (einsum). Per step each agent's input is
-the ReLU embedding (64) of its standardised position, concatenated with the ReLU embedding (64) of its pooled
-social tensor [G*G*128]; the output is a bivariate Gaussian over its next displacement (positions are their
-cumulative sum, covariances add), as in the Trajnet++ implementation. Conventions match ResponseRNN: teacher
-forcing over the whole window in training, states held while an agent is absent, agents present at the last
-observed step persist through prediction (fed their predicted means). The controlled agent is not used: S-LSTM
-is the baseline without the robot's plan.
+the ReLU embedding (64) of its standardised position (`input = "displacement"`: of its last displacement),
+concatenated with the ReLU embedding (64) of its pooled social tensor [G*G*128]; the output is a bivariate Gaussian
+over its next standardised position, the paper's form (`output = "displacement"`, the Trajnet++ form: over its next
+displacement, positions their cumulative sum, covariances add). Conventions match ResponseRNN: teacher forcing in
+training with the loss over the predicted steps (`loss_steps = "all"`: every step), states held while an agent is
+absent, agents present at the last observed step persist through prediction (fed their predicted means, or draws
+in `sample`). The controlled agent is not used: S-LSTM is the baseline without the robot's plan.
 """
 
 from __future__ import annotations
@@ -217,6 +218,7 @@ class SocialLSTM(TorchTrajectoryModel):
         "output": "position",  # the Gaussian: of the next "position" (the paper, section 4.2) or "displacement"
         "loss_steps": "future",  # "future" (the paper): the loss spans t_obs+1 .. t_pred; "all": every step
     }
+    legacy_config: ClassVar[dict[str, Any]] = {"input": "position", "output": "displacement", "loss_steps": "all"}
 
     def build(self) -> nn.Module:
         c = self.config

@@ -177,6 +177,8 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
     if cfg.workers < 1:
         raise TrajkitError(f"train config: workers must be at least 1 (processes training in parallel), got "
                            f"{cfg.workers}")
+    if cfg.patience < 0:
+        raise TrajkitError(f"train config: patience must be >= 0 (0: no early stopping), got {cfg.patience}")
     if cfg.workers > 1 and torch.device(cfg.device).type != "cpu":
         raise TrajkitError(f"train config: workers = {cfg.workers} trains on the CPU's cores; on {cfg.device!r} "
                            "use workers = 1")

@@ -178,6 +178,7 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
         "slow_weight": 0.2,  # ... weigh this much
     }
+    legacy_config: ClassVar[dict[str, Any]] = {"loss_steps": "all"}  # saved before issue 12
 
     def _types(self) -> tuple[list[str], str]:
         types = list(self.config["types"]) or list(self.extra.get("types", [])) or ["pedestrian"]
