@@ -5,6 +5,8 @@
 # Usage: bash bench/real_data_results.sh [citr|citr_long|dut|eth_ucy|all]   (tables from `make citr-parquet dut-parquet
 # eth-ucy-parquet`, in out/). The budgets below are what this project's 2-core CPU machine afforded in one session
 # (three runs side by side, one torch thread each); larger budgets are the same commands with other numbers.
+# The figures of docs/results.md (issue 11) were made at commit 487dee1, before issue 12 made the paper forms the
+# defaults: at later commits "all" is the paper rows and the labelled variants, and the numbers differ.
 set -euo pipefail
 BIN=${BIN:-.venv/bin}
 OUT=${OUT:-out}
@@ -21,9 +23,11 @@ if [[ $what == citr_long || $what == all ]]; then
 fi
 if [[ $what == dut || $what == all ]]; then
   # DUT windows hold 35-70 pedestrians: a full graph is 1000-5000 edges per step, so the graph models train at
-  # about 2 windows/s here; one horizon, a small budget, no sampling
+  # 0.5-2 windows/s here; a small budget, no sampling (horizon 12 in one run, 8 and 20 in another)
   run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 12 --epochs 2 --max-train-windows 300 \
     --max-val-windows 100 --max-test-windows 200 --k 0 --out "$OUT/results/dut"
+  run "$BIN/trajkit" bench --data "$OUT/dut" --models all --horizons 8,20 --epochs 2 --max-train-windows 300 \
+    --max-val-windows 100 --max-test-windows 200 --k 0 --out "$OUT/results/dut_h8_20"
 fi
 if [[ $what == eth_ucy || $what == all ]]; then
   # RRNN-Vel is left out here: on students01 (up to 60 people at once) it trains at under 1 window/s on this machine.
