@@ -262,6 +262,27 @@ def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, pa
                            turn_deg=turn_deg, root=root, seed=seed))
 
 
+@main.command("plan")
+@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder of a trained model.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
+@click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
+@click.option("--at", "at", required=True, type=float, help="Time (s): the window whose last observed step is nearest.")
+@click.option("--goal", required=True, help="The robot's goal X,Y in world metres.")
+@click.option("--turn-rates", type=int, default=8, show_default=True, help="Turn rates of the lattice.")
+@click.option("--speeds", type=int, default=8, show_default=True, help="Speeds of the lattice.")
+@click.option("--max-turn-deg", type=float, default=60.0, show_default=True, help="Largest turn rate (deg/s).")
+@click.option("--safety-m", type=float, default=1.5, show_default=True, help="Safety radius around the agents (m).")
+@click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for plan.png and plan.json.")
+def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_rates: int, speeds: int,
+             max_turn_deg: float, safety_m: float, out: str) -> None:
+    """Rank a lattice of robot paths toward a goal by the model's predicted responses of the agents (progress,
+    safety, disturbance): a figure, plan.json and a Markdown table of the best five."""
+    from trajkit.eval.plan import run_plan
+
+    click.echo(run_plan(model_dir, data, scene, at, goal, out, turn_rates=turn_rates, speeds=speeds,
+                        max_turn_deg_s=max_turn_deg, safety_m=safety_m))
+
+
 @main.command("bench")
 @click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
