@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 from helpers_tables import synthetic_tracks
 
@@ -148,3 +149,17 @@ def test_the_figure_draws_the_best_paths_goal_and_candidates(data):
     gids = [ln.get_gid() for ln in ax.lines]
     assert "goal" in gids and sum(g.startswith("robot:#") for g in gids) == 5
     assert "candidates" in {c.get_gid() for c in ax.collections}
+
+
+def test_disturbance_is_measured_against_keep_course_with_a_model_that_reads_the_plan():
+    torch.manual_seed(0)
+    model = registry.get("rrnn_vel")({"types": ["pedestrian"], "fallback_type": "pedestrian", "embed": 8,
+                                      "edge_hidden": 8, "node_hidden": 8, "att_dim": 4})
+    model.stats = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
+    model.extra["motion_std"] = [0.1, 0.1]
+    b = _scene((1.0, 0.5))
+    params = lattice(3, 1, 60.0, 1.0)  # -60, 0, +60 deg/s at 1 m/s: the middle one is the keep-course path
+    paths = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), PRED, 1 / HZ, 3, 1)
+    table = score_paths(model, b, paths, (5.0, 0.0), params=params)[0].set_index("path")
+    assert table.loc[1, "disturbance_m"] < 1e-5
+    assert table.loc[0, "disturbance_m"] > 1e-5 and table.loc[2, "disturbance_m"] > 1e-5

@@ -235,6 +235,7 @@ def plan_figure(plan: Plan, top: int = TOP_N) -> Any:
     over every candidate path drawn faint (gid `candidates`), the goal (a star, gid `goal`) and the safety radius
     around the agents' last observed positions (dotted); the best path first (blue)."""
     from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
 
     from trajkit.eval.respond_figure import response_figure
 
@@ -252,8 +253,14 @@ def plan_figure(plan: Plan, top: int = TOP_N) -> Any:
     lc = LineCollection(segs, colors=[(0.5, 0.5, 0.5, 0.25)], linewidths=0.7, zorder=1.6)
     lc.set_gid("candidates")
     ax.add_collection(lc, autolim=False)
-    ax.plot([plan.goal[0]], [plan.goal[1]], "*", color="gold", mec="black", ms=16, zorder=9, gid="goal",
-            label="goal")
+    (star,) = ax.plot([plan.goal[0]], [plan.goal[1]], "*", color="gold", mec="black", ms=16, zorder=9, gid="goal",
+                      label="goal")
+    legend = ax.get_legend()
+    if legend is not None:  # respond's legend, with the goal and the candidates added
+        handles, labels = list(legend.legend_handles), [t.get_text() for t in legend.get_texts()]
+        grey = Line2D([], [], color=(0.5, 0.5, 0.5, 0.5), lw=0.7)
+        ax.legend(handles=[*handles, grey, star], labels=[*labels, f"all {len(plan.paths)} candidates", "goal"],
+                  loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     obs = sc.batch.obs_len
     pos = sc.batch.pos[0, :, obs - 1].double().numpy()
     for slot in sc.targets:
