@@ -110,6 +110,25 @@ def shares(batch: Batch, parts: int) -> list[slice]:
     return [slice(cuts[k], cuts[k + 1]) for k in range(parts)]
 
 
+def loss_passes(model: Any, batch: Any, cfg: Any, epoch: int, training: bool,
+                mean_if_one: bool) -> tuple[float, float, int]:
+    """The loss terms of `batch` in passes of at most cfg.max_edges edges, each back-propagated when `training`:
+    (loss sum, term count, passes). A lone pass back-propagates the mean when `mean_if_one` (one process: the loss
+    itself), else every pass its sum (the caller divides the summed gradient). A non-finite loss is an error. Shared
+    by the one-process loop (trajkit.models.training) and each rank here."""
+    parts = window_chunks(batch, cfg.max_edges)
+    loss_sum, count = 0.0, 0.0
+    for sl in parts:
+        part_sum, part_n = model.loss_terms(batch if len(parts) == 1 else slice_batch(batch, sl))
+        if not torch.isfinite(part_sum):
+            raise TrajkitError(f"training of {model.name!r} diverged: loss {part_sum.item()} at epoch {epoch + 1}")
+        if training:
+            (part_sum / part_n.clamp(min=1) if mean_if_one and len(parts) == 1 else part_sum).backward()
+        loss_sum += float(part_sum.detach())
+        count += float(part_n)
+    return loss_sum, count, len(parts)
+
+
 def run_epoch(group: Group, model: Any, windows: WindowSet, cfg: Any, epoch: int,
               opt: torch.optim.Optimizer | None) -> tuple[float, int]:
     """`training._run_epoch` for one rank of `group`: the same batches, this rank's share of each, the sums
@@ -131,17 +150,9 @@ def run_epoch(group: Group, model: Any, windows: WindowSet, cfg: Any, epoch: int
                 mine = shares(batch, group.size)[group.rank]
                 if mine.stop > mine.start:
                     sub = slice_batch(batch, mine).to(model.device)
-                    # the rank's windows go in passes of at most cfg.max_edges edges, as in one process
-                    passes = window_chunks(sub, cfg.max_edges)
-                    for sl in passes:
-                        part_sum, part_n = model.loss_terms(sub if len(passes) == 1 else slice_batch(sub, sl))
-                        if not torch.isfinite(part_sum):
-                            raise TrajkitError(f"training of {model.name!r} diverged: loss {part_sum.item()} at "
-                                               f"epoch {epoch + 1}")
-                        if training:
-                            part_sum.backward()
-                        loss_sum += float(part_sum.detach())
-                        count += float(part_n)
+                    # the rank's windows go in passes of at most cfg.max_edges edges, as in one process; every
+                    # pass back-propagates its sum (the all-reduced gradient is divided by the global count)
+                    loss_sum, count, _ = loss_passes(model, sub, cfg, epoch, training, mean_if_one=False)
             except Exception as e:  # every rank must still reach the all-reduce, then all stop together
                 error = e
             red = group.reduce(params, loss_sum, count, error is not None)

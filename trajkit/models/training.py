@@ -27,7 +27,6 @@ from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
 from trajkit.models import distributed
-from trajkit.table.batch import slice_batch, window_chunks
 
 if TYPE_CHECKING:
     from trajkit.table.windows import WindowSet
@@ -129,20 +128,11 @@ def _run_epoch(model: Trainable, windows: WindowSet, cfg: TrainConfig, epoch: in
             # crowded windows (a hundred agents: ten thousand edges each) go in passes of at most cfg.max_edges
             # edges: each pass back-propagates the sum of its loss terms, and the summed gradient is divided by the
             # batch's number of terms, which is the gradient of the whole batch's mean loss
-            parts = window_chunks(batch, cfg.max_edges)
-            loss_sum, loss_count = 0.0, 0.0
-            for sl in parts:
-                part_sum, part_n = model.loss_terms(batch if len(parts) == 1 else slice_batch(batch, sl))
-                if not torch.isfinite(part_sum):
-                    raise TrajkitError(f"training of {model.name!r} diverged: loss {part_sum.item()} at epoch "
-                                       f"{epoch + 1}")
-                if training:
-                    (part_sum / part_n.clamp(min=1) if len(parts) == 1 else part_sum).backward()
-                loss_sum += float(part_sum.detach())
-                loss_count += float(part_n)
+            loss_sum, loss_count, n_parts = distributed.loss_passes(model, batch, cfg, epoch, training,
+                                                                    mean_if_one=True)
             loss_count = max(loss_count, 1.0)
             loss_value = loss_sum / loss_count
-            if training and len(parts) > 1:
+            if training and n_parts > 1:
                 for p in model.net.parameters():
                     if p.grad is not None:
                         p.grad /= loss_count
