@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 
 import torch
+from latency import time_calls  # bench/latency.py: the one median/p90 timer of the latency benches
 
 from trajkit.eval.plan import candidate_paths, score_paths
 from trajkit.eval.respond import _robot_state
@@ -42,19 +41,6 @@ def make_model() -> torch.nn.Module:
 def cfg_fused() -> bool:
     """Whether the zoo config uses the fused C++ roll-out."""
     return bool(registry.load_config("rrnn_vel")["model"].get("fused", False))
-
-
-def time_ms(fn, calls: int, warmup: int = 3) -> tuple[float, float]:
-    """Median and p90 wall time of fn() in milliseconds."""
-    for _ in range(warmup):
-        fn()
-    t = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        fn()
-        t.append((time.perf_counter() - t0) * 1e3)
-    t.sort()
-    return statistics.median(t), t[min(len(t) - 1, int(0.9 * len(t)))]
 
 
 def main() -> None:
@@ -81,7 +67,7 @@ def main() -> None:
     try:
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            med, p90 = time_ms(lambda: score_paths(model, batch, paths, goal), args.calls)
+            med, p90 = time_calls(lambda: score_paths(model, batch, paths, goal), args.calls, warmup=3)
             print(f"| {threads} | {med:.1f} | {p90:.1f} | {med / TARGET_MS:.2f} |")
     finally:
         torch.set_num_threads(before)

@@ -54,6 +54,9 @@ class TrajectoryModel(ABC):
     """Hyper-parameters and their defaults; a config's keys are typed like these (trajkit.core.config)."""
     config_types: ClassVar[dict[str, Any]] = {}
     """Types of config keys whose default cannot show it (an empty list), e.g. {"types": list[str]}."""
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {}
+    """A variant's defining settings: key -> (value, what the variant is, the model to use instead); a config that
+    changes one is refused, so a variant's name always means its form."""
     legacy_config: ClassVar[dict[str, Any]] = {}
     """Config keys added after models were saved, with the value that gives a model saved without them the form it
     was trained with (issue 12 made the paper's forms the defaults: e.g. RED saved before has output
@@ -173,6 +176,10 @@ class TorchTrajectoryModel(TrajectoryModel):
                                       types=self.config_types))
         self.stats: dict[str, list[float]] = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
         self.horizon: dict[str, Any] = {}
+        for key, (value, what, other) in self.fixed_config.items():
+            if self.config[key] != value:
+                shown = str(value).lower() if isinstance(value, bool) else f'"{value}"'
+                raise TrajkitError(f"model {self.name!r} is {what}: {key} must stay {shown} (use {other})")
         self.extra: dict[str, Any] = {}
         self.data_hash: str = ""
         self.history: list[dict[str, Any]] = []

@@ -18,7 +18,6 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
 from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, params_from_raw, samples
@@ -212,9 +211,5 @@ class REDDisplacement(RED):
 
     display_name = "RED (displacement output)"
     default_config: ClassVar[dict[str, Any]] = {**RED.default_config, "output": "displacement"}
-
-    def __init__(self, config: dict[str, Any] | None = None):
-        super().__init__(config)
-        if self.config["output"] != "displacement":
-            raise TrajkitError(f"model {self.name!r} is the displacement-output variant: output must stay "
-                               "\"displacement\" (use red for the paper's position output)")
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
+        "output": ("displacement", "the displacement-output variant", "red for the paper's position output")}

@@ -19,7 +19,6 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
 from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice, check_loss_steps, chunked_samples
 from trajkit.models.gaussian import (
@@ -316,12 +315,8 @@ class SocialLSTMDisplacementOutput(SocialLSTM):
 
     display_name = "SLSTM (displacement output)"
     default_config: ClassVar[dict[str, Any]] = {**SocialLSTM.default_config, "output": "displacement"}
-
-    def __init__(self, config: dict[str, Any] | None = None):
-        super().__init__(config)
-        if self.config["output"] != "displacement":
-            raise TrajkitError(f"model {self.name!r} is the displacement-output variant: output must stay "
-                               "\"displacement\" (use slstm for the paper's position output)")
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
+        "output": ("displacement", "the displacement-output variant", "slstm for the paper's position output")}
 
 
 @registry.register("slstm_dispin")
@@ -332,9 +327,6 @@ class SocialLSTMDisplacement(SocialLSTMDisplacementOutput):
     display_name = "SLSTM (displacement in and out)"
     default_config: ClassVar[dict[str, Any]] = {**SocialLSTMDisplacementOutput.default_config,
                                                 "input": "displacement", "fused": False}
-
-    def __init__(self, config: dict[str, Any] | None = None):
-        super().__init__(config)
-        if self.config["input"] != "displacement":
-            raise TrajkitError(f"model {self.name!r} is the displacement-input variant: input must stay "
-                               "\"displacement\" (use slstm_disp for the position input)")
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
+        **SocialLSTMDisplacementOutput.fixed_config,
+        "input": ("displacement", "the displacement-input variant", "slstm_disp for the position input")}

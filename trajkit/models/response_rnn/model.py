@@ -298,8 +298,5 @@ class RRNNVelNoRobot(RRNNVel):
     reads_robot_plan = False  # it has no edge to the robot: a planned path cannot change its output
     default_config: ClassVar[dict[str, Any]] = {**RRNNVel.default_config, "zero_robot": True}
 
-    def __init__(self, config: dict[str, Any] | None = None):
-        super().__init__(config)
-        if not self.config["zero_robot"]:
-            raise TrajkitError(f"model {self.name!r} is the ablation without the robot: zero_robot must stay true "
-                               "(use rrnn_vel for the model with it)")
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
+        "zero_robot": (True, "the ablation without the robot", "rrnn_vel for the model with it")}
