@@ -26,7 +26,7 @@ ALLOWED = {
     "models": {"core", "table", "models"},
     "eval": {"core", "table", "models", "eval"},
     "app": {"core", "table", "datasets", "robot", "sim", "models", "eval", "app"},
-    "cli": {"core", "table", "datasets", "robot", "sim", "models", "eval", "app"},
+    "cli": {"core", "table", "datasets", "robot", "sim", "models", "eval", "app", "cli"},
 }
 """Which layers each layer may import (datasets/robot -> table -> models -> eval -> app -> cli; core below all)."""
 

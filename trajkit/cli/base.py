@@ -1,0 +1,79 @@
+"""The `trajkit` group and what its commands share: one line and exit code 2 for a user's mistake (TrajkitError,
+OSError), and the options several commands take."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import click
+
+from trajkit.core.errors import TrajkitError
+
+EXIT_USER_ERROR = 2
+
+
+class _Group(click.Group):
+    """A click group that turns TrajkitError (bad input, bad usage) into a one-line message and exit code 2."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except TrajkitError as e:
+            click.echo(f"trajkit: error: {e}", err=True)
+            sys.exit(EXIT_USER_ERROR)
+        except OSError as e:  # the environment (disk full, permissions): say what and where, no traceback
+            where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+            click.echo(f"trajkit: error: {e.strerror or e}{where}", err=True)
+            sys.exit(EXIT_USER_ERROR)
+        except KeyboardInterrupt:
+            click.echo("trajkit: interrupted; no partial output was left", err=True)
+            sys.exit(130)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="trajkit")
+def main() -> None:
+    """trajkit: trajectory data pipelines and a model zoo (ResponseRNN, RED, CTRV, Social-LSTM)."""
+
+
+# --- pipelines --------------------------------------------------------------------------------------------------
+
+
+def _csv_list(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+def _executor_options(executor_help: str) -> Any:
+    """--executor, --workers and --ray-address of the commands whose units of work (sources, bags) run on trajkit's
+    executors (trajkit.core.executors)."""
+
+    def deco(f: Any) -> Any:
+        f = click.option("--ray-address", default=None,
+                         help="Ray cluster to run on (ray.init(address=...), e.g. auto or head:6379); default: a "
+                              "local Ray started for this run.")(f)
+        f = click.option("--workers", type=click.IntRange(min=1), default=None,
+                         help="Processes for --executor process; for --executor ray, the CPUs of the local Ray "
+                              "trajkit starts and the most tasks in flight. Default: the CPU count.")(f)
+        return click.option("--executor", type=click.Choice(["local", "process", "ray"]), default="local",
+                            show_default=True, help=executor_help)(f)
+
+    return deco
+
+
+
+
+def _precision_option(f: Any) -> Any:
+    """--precision of the commands that predict responses with a trained model (bfloat16: ResponseRNN only)."""
+    return click.option("--precision", type=click.Choice(["float32", "bfloat16"]), default="float32",
+                        show_default=True,
+                        help="Inference precision; bfloat16 (ResponseRNN's fused CPU roll-out) is faster where the "
+                             "CPU has AMX or AVX512-BF16, its effect on predictions measured in docs/respond.md.")(f)
+
+
+
+@main.group()
+def simulate() -> None:
+    """Simulators that record bags with ground truth."""
+
+

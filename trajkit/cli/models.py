@@ -1,0 +1,157 @@
+"""Commands over the model zoo: train, evaluate, bench, curves, table1, models."""
+
+from __future__ import annotations
+
+import click
+
+from trajkit.cli.base import main
+from trajkit.core.errors import TrajkitError
+
+
+@main.command("train")
+@click.option("--model", "model_name", required=True, help="Registered model name (see `trajkit models`).")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--obs", "obs_len", type=int, default=12, show_default=True, help="Observed grid steps.")
+@click.option("--pred", "pred_len", type=int, default=8, show_default=True, help="Predicted grid steps.")
+@click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for the model, checkpoint, log.")
+@click.option("--config", "config_path", type=click.Path(path_type=str), default=None,
+              help="Zoo config TOML (default zoo/<model>.toml).")
+@click.option("--epochs", type=int, default=None, help="Override [train] epochs.")
+@click.option("--batch-size", type=int, default=None, help="Override [train] batch_size.")
+@click.option("--max-train-windows", type=int, default=None, help="Train on at most this many windows (seeded).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Override [train] workers: processes training data-parallel on the CPU, one thread each (e.g. "
+                   "the number of cores); the same curve as one process up to float summation order.")
+@click.option("--resume", is_flag=True, help="Continue from --out/checkpoint.pt.")
+@click.option("--ddp", is_flag=True,
+              help="Run as one rank of a torchrun launch (torchrun --nproc-per-node N [--nnodes M ...] -m trajkit "
+                   "train ... --ddp): gloo on the CPU, nccl with --device cuda; rank 0 writes --out.")
+@click.option("--lazy", is_flag=True,
+              help="Keep the table on disk: index it in one streaming pass, read scenes a buffer at a time (tables "
+                   "larger than memory; batches shuffled within a buffer of scenes, docs/scaling.md).")
+@click.option("--buffer-rows", type=click.IntRange(min=1), default=None,
+              help="With --lazy: rows of scenes held at once (default 2,000,000, about 80 MB).")
+def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str, config_path: str | None,
+              epochs: int | None, batch_size: int | None, max_train_windows: int | None, seed: int, device: str,
+              workers: int | None, resume: bool, ddp: bool, lazy: bool, buffer_rows: int | None) -> None:
+    """Train a zoo model on the non-test folds of a table folder and save it to --out."""
+    from trajkit.app import train_named
+
+    summary = train_named(model_name, data, obs_len, pred_len, out, config_path=config_path, epochs=epochs,
+                          batch_size=batch_size, max_train_windows=max_train_windows, seed=seed, device=device,
+                          resume=resume, ddp=ddp, lazy=lazy, buffer_rows=buffer_rows, workers=workers)
+    if summary:  # (empty on the ranks of a --ddp run other than 0)
+        click.echo(summary)
+
+
+@main.command("evaluate")
+@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder written by `trajkit train`.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
+@click.option("--k", type=int, default=20, show_default=True, help="Samples for best-of-k minADE/minFDE.")
+@click.option("--max-windows", type=int, default=None, help="Evaluate at most this many windows (seeded).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the window subsample (--max-windows) and of the samples.")
+@click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
+@click.option("--device", default="cpu", show_default=True, help="Where the model predicts (cpu, cuda).")
+def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
+                 out: str | None, device: str) -> None:
+    """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE by dataset, agent type and close range)."""
+    from trajkit.app import evaluate_named
+
+    click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out,
+                              device=device), nl=False)
+
+
+@main.command("bench")
+@click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
+@click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
+@click.option("--horizons", "--pred", "horizons", default="8,12,20", show_default=True,
+              help="Prediction horizons (grid steps), separated by commas; without --obs each must be one of the "
+                   "paper's (8, 12, 20), observed for 12, 20, 32 steps.")
+@click.option("--obs", type=int, default=None, help="Observed steps (any horizon then), e.g. --obs 8 --pred 12.")
+@click.option("--protocol", type=click.Choice(["folds", "leave-one-out", "paper"]), default="folds", show_default=True,
+              help="folds: test on each table's test fold (the paper's split); paper: folds with the paper's "
+                   "training settings (each zoo config's [train] as is: 100 epochs for the paper rows) and k >= 1 "
+                   "sampled roll-outs, any override recorded; leave-one-out: the ETH/UCY benchmark (train on the "
+                   "other scene groups, test on each group).")
+@click.option("--quick", is_flag=True, help="Small preset CI can afford (seconds per model); still trains for real.")
+@click.option("--out", default="out/bench", show_default=True, type=click.Path(path_type=str))
+@click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--epochs", type=int, default=None, help="Override every model's training epochs.")
+@click.option("--max-train-windows", type=int, default=None, help="Override every model's training-window cap.")
+@click.option("--max-val-windows", type=click.IntRange(min=1), default=None,
+              help="Override every model's validation-window cap (a seeded draw).")
+@click.option("--max-test-windows", type=click.IntRange(min=1), default=None,
+              help="Score a seeded draw of at most this many test windows per horizon (default: all; --quick: 128).")
+@click.option("--k", type=click.IntRange(min=0), default=20, show_default=True,
+              help="Sampled roll-outs per window: the paper's ADE/FDE are their mean, minADE/minFDE their best "
+                   "(0: no sampling; tables then lead with the mean-feedback ADE/FDE).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Train every model data-parallel over this many local processes (default: each config's, 1).")
+def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
+              cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None,
+              max_val_windows: int | None, max_test_windows: int | None, k: int, workers: int | None) -> None:
+    """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
+    from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
+
+    cfg = BenchConfig(data=data, models=parse_models(models_spec),
+                      horizons=parse_horizons(horizons, any_length=obs is not None), quick=quick, out=out, cache=cache,
+                      seed=seed, device=device, epochs=epochs, max_train_windows=max_train_windows, obs=obs,
+                      protocol=protocol, max_val_windows=max_val_windows, max_test_windows=max_test_windows, k=k,
+                      workers=workers)
+    report = run_bench(cfg)
+    click.echo(report["markdown"])
+    click.echo(timings_markdown(report["timings"]))
+    click.echo(f"written: {out}/table1.md, table1.csv, table1.json")
+
+
+@main.command("curves")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--out", required=True, type=click.Path(path_type=str), help="PNG file to write.")
+@click.option("--title", default="", help="Figure title.")
+def curves_cmd(runs: tuple[str, ...], out: str, title: str) -> None:
+    """Learning curves of trained runs (a `trajkit train --out` folder, a bench cache such as out/bench/models, or a
+    bench report out/bench/table1.json): one PNG, and a Markdown table of whether each run converged."""
+    from trajkit.eval.curves import find_runs, plot_runs, summary_markdown
+
+    found = find_runs(list(runs))
+    plot_runs(found, out, title)
+    click.echo(summary_markdown(found))
+    click.echo(f"\nwritten: {out}")
+
+
+@main.command("table1")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--out", default=None, type=click.Path(path_type=str), help="Markdown file to write (else printed).")
+def table1_cmd(runs: tuple[str, ...], out: str | None) -> None:
+    """Table 1 from several bench runs (their --out folders or table1.json): one row per model, ADE / FDE per
+    dataset and horizon, overall and within 5 m of the controlled agent, with each run's budget."""
+    from pathlib import Path
+
+    from trajkit.core.io import write_text_atomic
+    from trajkit.eval.table1_merge import load_report, merged_markdown
+
+    reports = [load_report(r) for r in runs]
+    if out and any(Path(out).resolve() == Path(rep["_path"]).resolve() for rep in reports):
+        raise TrajkitError(f"--out {out} is one of the bench reports read; write the table elsewhere")
+    md = merged_markdown(reports)
+    if out:
+        write_text_atomic(out, md)
+        click.echo(f"written: {out}")
+    else:
+        click.echo(md)
+
+
+@main.command("models")
+def models_cmd() -> None:
+    """List the registered zoo models: the paper's rows, then the labelled variants (and what each is built on)."""
+    from trajkit.models import registry
+
+    for n in registry.paper_then_variants():
+        base = registry.base_of(n)
+        click.echo(f"{n}\t{registry.get(n).display_name}\t" + ("paper row" if base is None else f"variant of {base}"))
