@@ -113,7 +113,9 @@ inline void draw_raw(const float* r, const float* z, float* out) {
 //   a_nbr [T0, Rn, D], m_scale [T0, Rn]
 // roll: robot [n_roll, B, 2], plus [Rb], minus [Rb] (edge input = z[plus] - z[minus] with
 //   z = [nodes now, robots now, nodes before, robots before]), ew_roll [Rb, 2, E] (the roll-out's edge embedding),
-//   x_prev [Rn, 2], r_prev [B, 2], vscale [2], noise [n_roll, Rn, 2] (empty: feed back the means)
+//   x_prev [Rn, 2], r_prev [B, 2], vscale [2], noise [n_roll, Rn, 2] (empty: feed back the means), and optionally
+//   act_r [n_roll, Rb], a_nbr_r [n_roll, Rn, D], m_scale_r [n_roll, Rn]: each roll-out step's edge activity (the
+//   robot's edges follow its per-step presence); without them every roll-out step keeps the last given step's
 // start: [], [h_e, c_e, h_n, c_n, out] (the state after the given steps, which are skipped) or [h_e, c_e, h_n, c_n]
 //   (the state before the given steps, which run from it)
 // bf16: the large products in bfloat16 with float32 sums (planning's reduced-precision option, `ResponseRNN.set_precision`)
@@ -177,11 +179,9 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
     last = raw[k_out++];
   }
 
-  auto step = [&](int64_t t, Tensor o) {
-    const bool* a_e = act.data_ptr<bool>() + t * rb;
-    const bool* a_n = act_n.data_ptr<bool>() + t * rn;
-    const bool* a_v = a_nbr.data_ptr<bool>() + t * rn * d;
-    const float* ms = m_scale.data_ptr<float>() + t * rn;
+  // one step with the edge activity a_e [Rb], node activity a_n [Rn], active neighbours a_v [Rn, D] and their
+  // counts ms [Rn]
+  auto step_with = [&](const bool* a_e, const bool* a_n, const bool* a_v, const float* ms, Tensor o) {
     edge.mm_lstm(pxe, ie, pge, LSTM_BLOCK, pce, pxe + e, ie, a_e);
     // attention of every node over its active outgoing spatial edges, scores scaled by m / sqrt(d_e)
     for (int64_t v = 0; v < rn; ++v) std::copy_n(pxe + ptr_t[v] * ie + e, he, pxnh + v * inh);
@@ -219,6 +219,10 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
     head.mm(pxn + 2 * e, in_, po, 5, true);
     last = o;
   };
+  auto step = [&](int64_t t, Tensor o) {  // given step t's activity
+    step_with(act.data_ptr<bool>() + t * rb, act_n.data_ptr<bool>() + t * rn, a_nbr.data_ptr<bool>() + t * rn * d,
+              m_scale.data_ptr<float>() + t * rn, o);
+  };
 
   if (!skip_given) {
     const Tensor ew = plan[5].contiguous();
@@ -245,6 +249,13 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
     const int64_t *pp = plus.data_ptr<int64_t>(), *pm = minus.data_ptr<int64_t>();
     const float *pew = ew.data_ptr<float>(), *pv = vs.data_ptr<float>(), *pr = robot.data_ptr<float>();
     const bool sample = noise.numel() > 0;
+    const bool per_step = roll.size() > 8;
+    TORCH_CHECK(roll.size() == 8 || roll.size() == 11, "rrnn_rollout: roll holds 8 or 11 tensors");
+    const Tensor act_r = per_step ? roll[8].contiguous() : act, a_nbr_r = per_step ? roll[9].contiguous() : a_nbr,
+                 ms_r = per_step ? roll[10].contiguous() : m_scale;
+    TORCH_CHECK(!per_step || (act_r.size(0) == n_roll && act_r.size(1) == rb && a_nbr_r.size(1) == rn &&
+                              a_nbr_r.size(2) == d && ms_r.size(1) == rn),
+                "rrnn_rollout: per-step roll-out activity of the wrong shape");
     const float* pz = sample ? noise.data_ptr<float>() : nullptr;
     float* pfed = fed.data_ptr<float>();
     for (int64_t r = 0; r < n_roll; ++r) {
@@ -266,7 +277,11 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
         const float* zm = z.data() + 2 * pm[q];
         relu_affine2(peb + q * e, pew + q * 2 * e, zp[0] - zm[0], zp[1] - zm[1], pxe + q * ie, e);
       });
-      step(t0 - 1, raw[k_out++]);
+      if (per_step)
+        step_with(act_r.data_ptr<bool>() + r * rb, act_n.data_ptr<bool>() + (t0 - 1) * rn,
+                  a_nbr_r.data_ptr<bool>() + r * rn * d, ms_r.data_ptr<float>() + r * rn, raw[k_out++]);
+      else
+        step(t0 - 1, raw[k_out++]);
       std::copy_n(z.data(), 2 * width, z.data() + 2 * width);  // now -> before
     }
   }

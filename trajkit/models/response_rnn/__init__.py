@@ -14,7 +14,9 @@ Conventions (documented in zoo/response_rnn_*.md):
 - Spatial edge input: x_w^t - x_v^t; temporal edge input: x_v^t - x_v^{t-1} (zero when the node was absent at t-1).
 - A node/edge is active at step t when its agents are present (and, with `radius`, closer than `radius` metres;
   `radius_robot = false` exempts the edges to the robot); an inactive one keeps its state (states start at zero).
-  During prediction the nodes and edges active at the last observed step persist.
+  During prediction the nodes and edges active at the last observed step persist (the paper), except the edges to
+  the robot, whose plan is known per step: on where the robot is present at that step (`Batch.robot_mask`), off
+  where it is absent (before it arrives or after it leaves), never fed a made-up position.
 - Agent types never seen in training use the node/edge RNNs of `fallback_type` (the most frequent training type).
 
 Modules: `graph` (the graph of a batch and the network's inputs), `net` (the network), `model` (roll-outs, loss and

@@ -167,26 +167,40 @@ class GraphInputs:
     in_keep: torch.Tensor  # [T0, Rb]
     in_scale: torch.Tensor  # [Rb, 2]
     vscale: torch.Tensor  # [2]
+    roll_act: torch.Tensor | None = None  # [R, Rb] edge activity of the roll-out steps (None: the last given step's)
 
     def run(self, net: Any, **kw: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """net.run on these inputs."""
+        if self.roll_act is not None and kw.get("n_roll", 0):
+            kw["roll_act"] = self.roll_act
         return net.run(self.plan, self.pos, self.act, self.in_keep, self.in_scale, self.vscale, **kw)
 
 
 def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tensor, robot_next_m: torch.Tensor,
                  robot_next_mask: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
                  radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
-                 vscale: torch.Tensor | None = None, plan_from: int = 0, radius_robot: bool = True) -> GraphInputs:
+                 vscale: torch.Tensor | None = None, plan_from: int = 0, radius_robot: bool = True,
+                 robot_roll_m: torch.Tensor | None = None, robot_roll_mask: torch.Tensor | None = None) -> GraphInputs:
     """Slot tensors for T0 given steps: agent positions pos_m [B, N, T0, 2] (metres) with mask [B, N, T0], and the
     robot's next planned position robot_next_m [B, T0, 2] (R^{t+1} for step t) with robot_next_mask [B, T0].
     vscale [2]: the velocity unit (per-step displacement scale) in standardised units; default 1.
     plan_from: the graph's nodes and edges are those active at some step from this one on (0: every step; the
     earlier steps still give the inputs, e.g. the displacement into step plan_from).
-    radius_robot: the radius limits the edges to the robot too (False: an agent always has its edge to the robot)."""
+    radius_robot: the radius limits the edges to the robot too (False: an agent always has its edge to the robot).
+    robot_roll_m [B, R, 2] / robot_roll_mask [B, R]: the robot's planned positions fed at R roll-out steps (R^{t+1})
+    and whether it is present there; they give `roll_act` (see `roll_activity`), and the graph holds the edges to a
+    robot present only during the roll-out."""
     b, n, t0, _ = pos_m.shape
     m = n + 1
     if zero_robot:  # the ablation: no edge to the robot at all, so neither its plan nor its presence is seen
         robot_next_mask = torch.zeros_like(robot_next_mask)
+        robot_roll_mask = None if robot_roll_mask is None else torch.zeros_like(robot_roll_mask)
+    roll_near = None  # [B, N, R] agent present at the last given step and, with a radius, near the planned robot
+    if robot_roll_mask is not None and robot_roll_m is not None:
+        roll_near = mask[:, :, -1:] & robot_roll_mask[:, None]
+        if radius is not None and radius_robot:
+            last_m = pos_m[:, :, -1]  # [B, N, 2]
+            roll_near &= torch.linalg.vector_norm(robot_roll_m[:, None] - last_m[:, :, None], dim=-1) <= radius
     slots_m = torch.cat([pos_m, robot_next_m[:, None]], dim=1)  # [B, N+1, T0, 2]
     act3 = torch.cat([mask, robot_next_mask[:, None]], dim=1)  # [B, N+1, T0]
     pair_ok = None
@@ -196,8 +210,12 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
         if not radius_robot:
             near[:, :, n] = True
         pair_ok = (near & act3[:, None] & mask[:, :, None])[..., plan_from:].any(dim=-1)
-    plan = build_plan(type_slot, mask[..., plan_from:].any(dim=-1), robot_next_mask[:, plan_from:].any(dim=-1),
-                      n_types, pair_ok, impl)
+        if roll_near is not None:
+            pair_ok[:, :, n] |= roll_near.any(dim=-1)
+    robot_any = robot_next_mask[:, plan_from:].any(dim=-1)
+    if roll_near is not None:
+        robot_any = robot_any | roll_near.flatten(1).any(dim=1)
+    plan = build_plan(type_slot, mask[..., plan_from:].any(dim=-1), robot_any, n_types, pair_ok, impl)
     s = b * m
     zeros = pos_m.new_zeros(t0, 1, 2)
     flat_m = torch.cat([slots_m.permute(2, 0, 1, 3).reshape(t0, s, 2), zeros], dim=1)  # [T0, S+1, 2]
@@ -213,19 +231,47 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     in_keep = (keep | disp_ok).to(pos.dtype)
     vscale = torch.ones(2, dtype=pos.dtype, device=pos.device) if vscale is None else vscale.to(pos)
     in_scale = torch.where(plan.spatial[:, None], torch.ones_like(vscale), 1.0 / vscale)
-    return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep, in_scale=in_scale, vscale=vscale)
+    roll_act = None if roll_near is None else roll_activity(plan, act[-1], roll_near)
+    return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep, in_scale=in_scale, vscale=vscale,
+                       roll_act=roll_act)
+
+
+def roll_activity(plan: GraphPlan, last_act: torch.Tensor, roll_near: torch.Tensor) -> torch.Tensor | None:
+    """[R, Rb] edge activity at each roll-out step, or None when it is the last given step's throughout.
+
+    Nodes, their temporal edges and the edges between them persist from the last given step (the paper, section 3);
+    an edge to the robot is on at a roll-out step only when the robot is there (its plan is known per step:
+    `roll_near` [B, N, R], the agent present at the last given step and the robot at that step, within the radius
+    where the radius limits robot edges; distances from the agent's last given position). A robot absent at the
+    last observed step but present later is seen from then on; one that leaves is switched off, never replaced by a
+    made-up position."""
+    b, n, r = roll_near.shape
+    if r == 0:
+        return None
+    robot_rows = plan.to_robot.nonzero().squeeze(1)
+    src = plan.slot_b[robot_rows]  # the agent's slot b * (N + 1) + i
+    on = roll_near[src // (n + 1), src % (n + 1)].T  # [R, E_robot]
+    if bool((on == last_act[robot_rows][None]).all()):
+        return None
+    out = last_act[None].repeat(r, 1)
+    out[:, robot_rows] = on
+    return out
 
 
 def batch_graph(batch: Batch, lookup: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
                 steps: int, radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
-                vscale: torch.Tensor | None = None, first: int = 0, plan_from: int = 0, radius_robot: bool = True
-                ) -> GraphInputs:
-    """Graph inputs for the steps `first` .. `steps` - 1 of a batch (the robot's node at step t holds R^{t+1});
-    `plan_from` (counted from `first`) and `radius_robot` as in `graph_inputs`."""
+                vscale: torch.Tensor | None = None, first: int = 0, plan_from: int = 0, radius_robot: bool = True,
+                roll_steps: int = 0) -> GraphInputs:
+    """Graph inputs for the steps `first` .. `steps` - 1 of a batch (the robot's node at step t holds R^{t+1}), and
+    the robot's presence at `roll_steps` roll-out steps after them (R^{steps+1} ..); `plan_from` (counted from
+    `first`) and `radius_robot` as in `graph_inputs`."""
+    roll = slice(steps + 1, steps + 1 + roll_steps)
     return graph_inputs(batch.pos[:, :, first:steps], batch.mask[:, :, first:steps],
                         lookup.to(batch.types.device)[batch.types], batch.robot_pos[:, first + 1 : steps + 1],
                         batch.robot_mask[:, first + 1 : steps + 1], n_types, mean, std, radius, zero_robot, impl,
-                        vscale, plan_from, radius_robot)
+                        vscale, plan_from, radius_robot,
+                        batch.robot_pos[:, roll] if roll_steps else None,
+                        batch.robot_mask[:, roll] if roll_steps else None)
 
 
 def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

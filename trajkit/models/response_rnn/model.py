@@ -99,17 +99,18 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     shared = (window batch, k): `batch` is `repeat_batch` of it, the same robot plan in every copy: the observed
     steps run once. resume = `branch_state(...)` of a batch of which `batch` holds copies that differ from the last
     observed step on (other robot paths): only that step and the roll-out run here, over the nodes and edges active
-    at that step (the only ones a roll-out updates or reads)."""
+    at that step (the only ones a roll-out updates or reads). The robot's edges follow its presence step by step
+    (`batch.robot_mask`): absent at a step, its edges are off there, whatever `robot_pos` holds."""
     obs, pred = batch.obs_len, batch.pred_len
     b, n = batch.types.shape
     run_kw: dict[str, Any] = {"outputs_from": obs - 1}
     if resume is not None:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
-                         first=obs - 2, plan_from=1, radius_robot=radius_robot)
+                         first=obs - 2, plan_from=1, radius_robot=radius_robot, roll_steps=pred - 1)
         run_kw = {"outputs_from": 1, "resume": (1, _mapped(resume[1], _row_maps(resume[0], gi.plan)))}
     else:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
-                         radius_robot=radius_robot)
+                         radius_robot=radius_robot, roll_steps=pred - 1)
     if shared is not None:  # batch = repeat_batch(shared[0], shared[1]): run the observed steps once
         run_kw["start"] = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std,
                                        radius=radius, zero_robot=zero_robot, vscale=vscale,

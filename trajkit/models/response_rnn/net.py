@@ -81,8 +81,8 @@ class ResponseRNNNet(torch.nn.Module):
             in_scale: torch.Tensor, vscale: torch.Tensor, n_roll: int = 0, robot_roll: torch.Tensor | None = None,
             outputs_from: int = 0, sample: bool = False,
             generator: torch.Generator | None = None, start: tuple[list[torch.Tensor], torch.Tensor] | None = None,
-            keep_state: bool = False, resume: tuple[int, list[torch.Tensor]] | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+            keep_state: bool = False, resume: tuple[int, list[torch.Tensor]] | None = None,
+            roll_act: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the graph over T0 given steps, then `n_roll` steps fed with its own predictions.
 
         `start` = (state [h_e, c_e, h_n, c_n], last output [Rn, 5]) skips the given steps (their states were computed
@@ -96,7 +96,9 @@ class ResponseRNNNet(torch.nn.Module):
         vscale [2] the velocity unit in standardised position units (RRNN-Vel and residual RRNN-Pos outputs are steps
         in it).
         Roll-out steps use robot_roll [n_roll, B, 2] (R^{t+1}), keep the activity of the last given step (the graph
-        persists) and feed back the predicted mean (or a draw when `sample`). Returns raw outputs
+        persists) except where `roll_act` [n_roll, Rb] gives each roll-out step's (the robot's edges follow its
+        per-step presence: graph.roll_activity), and feed back the predicted mean (or a draw when `sample`).
+        Returns raw outputs
         [T0 - outputs_from + n_roll, Rn, 5] (the next step after each given step from `outputs_from` on and after each
         roll-out step) and the positions fed back [n_roll, Rn, 2] (standardised).
         """
@@ -127,6 +129,9 @@ class ResponseRNNNet(torch.nn.Module):
         in_a, in_b = plan.in_a, plan.in_b
         e_in = (both[:, in_a] - both[:, in_b]) * (in_keep[..., None] * in_scale)
         x_nodes = pos[:, plan.node_slot]
+        n_given = act.shape[0]
+        if n_roll:  # the activity of every step, roll-out steps after the given ones (index t0 + r)
+            act = torch.cat([act, act[-1:].expand(n_roll, -1) if roll_act is None else roll_act], dim=0)
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
         m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
@@ -146,10 +151,12 @@ class ResponseRNNNet(torch.nn.Module):
                 assert robot_roll is not None
                 roll = [robot_roll, *_incidence_index(plan, rn), roll_weights(), x_nodes[last],
                         pos[last][plan.robot_slot], vscale, pos.new_zeros(0) if noise is None else noise]
+                if roll_act is not None:  # per-step activity of the roll-out (edges to the robot)
+                    roll += [act[t0:], a_nbr[t0:], m_scale[t0:, :, 0]]
             raw, fed_k, *final = fused.ops().rrnn_rollout(
                 [w_e, w_n, w_nh, hd_w, att],
                 [bank.segments(), node.segments(), plan.temporal_row, plan.nbr, hd_b, ew_in, eb_in, nx_w, nx_b],
-                [x[t_from:] for x in (e_in, x_nodes, act, act_nodes, a_nbr, m_scale[..., 0])], roll,
+                [x[t_from:n_given] for x in (e_in, x_nodes, act, act_nodes, a_nbr, m_scale[..., 0])], roll,
                 [*start[0], start[1]] if start is not None else [] if resume is None else list(resume[1]),
                 max(outputs_from - t_from, 0), n_roll, self.incremental, self.bf16)
             if keep_state:
@@ -219,7 +226,7 @@ class ResponseRNNNet(torch.nn.Module):
                 new = torch.addcmul(x_prev, mu, vscale) if self.incremental else mu
                 z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
                 e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
-                step(torch.relu(_tiny(e_in, ew_roll, eb_in)), last, torch.relu(_tiny(new, nx_w, nx_b)), state)
+                step(torch.relu(_tiny(e_in, ew_roll, eb_in)), t0 + r, torch.relu(_tiny(new, nx_w, nx_b)), state)
                 out = head(state[2])
                 outs.append(out[None])
                 fed.append(new)
