@@ -114,7 +114,9 @@ def red_windows():
 
     splits = split_windows(build_windows([synthetic_table(n_scenes=1, n_agents=6, duration_s=30, seed=3)],
                                          WindowSpec(8, 8, stride=4)))
-    model = registry.get("red_disp")({"hidden": 16, "embed": 8})
+    # a sampler (issue 22: red and red_disp are deterministic, scored on their one prediction): red_sampled with
+    # the displacement output, the form and scoring red_disp had before
+    model = registry.get("red_sampled")({"hidden": 16, "embed": 8, "output": "displacement"})
     model.fit(splits.train, splits.val, TrainConfig(epochs=2, batch_size=32, seed=0))
     return model, splits.test
 

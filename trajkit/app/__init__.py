@@ -11,6 +11,7 @@ from typing import Any
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, ensure_writable_dir, write_texts
 from trajkit.eval.evaluation import evaluate_model, markdown_table, summarise
+from trajkit.eval.metrics import PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.models import ddp as ddp_group
 from trajkit.models import registry
 from trajkit.models.distributed import Group
@@ -86,9 +87,10 @@ def _train_named(group: Group | None, name: str, data: str | Path, obs_len: int,
 
 def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test", k: int = 20,
                    max_windows: int | None = None, seed: int = 0, out: str | Path | None = None,
-                   device: str = "cpu") -> str:
-    """`trajkit evaluate`: load the model in `model_dir` onto `device`, evaluate it on a split of `data`; return
-    Markdown."""
+                   device: str = "cpu", robot_future: str = "actual", robot_radius: float = ROBOT_RADIUS_M) -> str:
+    """`trajkit evaluate`: load the model in `model_dir` onto `device`, evaluate it on a split of `data` with the
+    robot future `robot_future` (trajkit.eval.robot_futures) and the robot collision distance `robot_radius`;
+    return Markdown (evaluation.json records the model's kind and the robot future)."""
 
     model = registry.load(model_dir)
     if hasattr(model, "to"):
@@ -102,16 +104,26 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
     chosen = chosen.limit(max_windows, seed=seed)
     if len(chosen) == 0:
         raise TrajkitError(f"{data}: no {split} windows for {hz['obs_len']}+{hz['pred_len']} steps")
-    summ = summarise(evaluate_model(model, chosen, k=k, seed=seed))
+    recs = evaluate_model(model, chosen, k=k, seed=seed, robot_future=robot_future, robot_radius=robot_radius)
+    summ = summarise(recs)
     note = ""
     if getattr(model, "data_hash", "") and model.data_hash != ws.data_hash:
         note = "note: these tables are not the ones the model was trained on (data hash differs)\n"
+    scored = (f"generative: ade/fde the mean of {k} roll-outs feeding back draws, min_* the best of them" if
+              model.generative else "deterministic: ade/fde (and min_*) its one prediction")
     md = (f"{model.display_name} on {split} ({len(chosen)} windows, {hz['obs_len']}+{hz['pred_len']} steps; "
-          f"metres, NLL in nats, best of {k})\n\n" + markdown_table(summ) + note)
+          f"metres, NLL in nats; {scored}; *_mean_fb: the roll-out feeding back the means; col_*: its collision "
+          f"rates, Col-I, Col-II and within {robot_radius:g} m of the robot; robot future: {robot_future})\n\n"
+          + markdown_table(summ) + note)
     if out is not None:
         rows = [{k_: (None if isinstance(v, float) and v != v else v) for k_, v in r.items()}
                 for r in summ.to_dict(orient="records")]
         write_texts(out, {"evaluation.md": md, "evaluation.csv": summ.to_csv(index=False),
-                          "evaluation.json": json.dumps({"model": model.name, "split": split, "rows": rows},
-                                                        indent=2) + "\n"})
+                          "evaluation.json": json.dumps({
+                              "model": model.name, "split": split, "generative": bool(model.generative), "k": k,
+                              "robot_future": robot_future, "robot_radius": robot_radius,
+                              "person_radius": PERSON_RADIUS_M,
+                              "robot_future_replaced_targets": int(recs["robot_future_replaced"].sum())
+                              if "robot_future_replaced" in recs else 0,
+                              "rows": rows}, indent=2) + "\n"})
     return md

@@ -46,23 +46,36 @@ def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str,
         click.echo(summary)
 
 
+ROBOT_FUTURES = ("actual", "cv", "goal")
+"""The choices of --robot-future (trajkit.eval.robot_futures.ROBOT_FUTURES; not imported here: it needs torch)."""
+ROBOT_FUTURE_HELP = ("The robot future the models predict with: actual (the window's own), cv (constant velocity from "
+                     "its last two present observed steps), goal (a straight line at constant speed to its actual "
+                     "end position); a window without what cv or goal needs keeps its actual future.")
+ROBOT_RADIUS_HELP = "Metres: a predicted agent within this distance of the robot's actual future collides with it."
+
+
 @main.command("evaluate")
 @click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder written by `trajkit train`.")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
 @click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
-@click.option("--k", type=int, default=20, show_default=True, help="Samples for best-of-k minADE/minFDE.")
+@click.option("--k", type=int, default=20, show_default=True,
+              help="Samples of a generative model (its ADE/FDE their mean, minADE/minFDE their best); a deterministic "
+                   "model is scored on its one prediction.")
 @click.option("--max-windows", type=int, default=None, help="Evaluate at most this many windows (seeded).")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the window subsample (--max-windows) and of the samples.")
 @click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
 @click.option("--device", default="cpu", show_default=True, help="Where the model predicts (cpu, cuda).")
+@click.option("--robot-future", type=click.Choice(ROBOT_FUTURES), default="actual", show_default=True,
+              help=ROBOT_FUTURE_HELP)
+@click.option("--robot-radius", type=float, default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
 def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
-                 out: str | None, device: str) -> None:
-    """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE by dataset, agent type and close range)."""
+                 out: str | None, device: str, robot_future: str, robot_radius: float) -> None:
+    """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE, collisions by dataset, agent type and close range)."""
     from trajkit.app import evaluate_named
 
     click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out,
-                              device=device), nl=False)
+                              device=device, robot_future=robot_future, robot_radius=robot_radius), nl=False)
 
 
 @main.command("bench")
@@ -89,13 +102,18 @@ def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int
 @click.option("--max-test-windows", type=click.IntRange(min=1), default=None,
               help="Score a seeded draw of at most this many test windows per horizon (default: all; --quick: 128).")
 @click.option("--k", type=click.IntRange(min=0), default=20, show_default=True,
-              help="Sampled roll-outs per window: the paper's ADE/FDE are their mean, minADE/minFDE their best "
-                   "(0: no sampling; tables then lead with the mean-feedback ADE/FDE).")
+              help="Sampled roll-outs per window of a generative model: its ADE/FDE are their mean, minADE/minFDE "
+                   "their best (0: no sampling; tables then lead with the mean-feedback ADE/FDE). A deterministic "
+                   "model is scored on its one prediction whatever k is.")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Train every model data-parallel over this many local processes (default: each config's, 1).")
+@click.option("--robot-future", type=click.Choice(ROBOT_FUTURES), default="actual", show_default=True,
+              help=ROBOT_FUTURE_HELP)
+@click.option("--robot-radius", type=float, default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
 def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
               cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None,
-              max_val_windows: int | None, max_test_windows: int | None, k: int, workers: int | None) -> None:
+              max_val_windows: int | None, max_test_windows: int | None, k: int, workers: int | None,
+              robot_future: str, robot_radius: float) -> None:
     """Train or load every model for every horizon and print the paper's Table 1 (also written as MD, CSV, JSON)."""
     from trajkit.eval.benchmark import BenchConfig, parse_horizons, parse_models, run_bench, timings_markdown
 
@@ -103,7 +121,7 @@ def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, proto
                       horizons=parse_horizons(horizons, any_length=obs is not None), quick=quick, out=out, cache=cache,
                       seed=seed, device=device, epochs=epochs, max_train_windows=max_train_windows, obs=obs,
                       protocol=protocol, max_val_windows=max_val_windows, max_test_windows=max_test_windows, k=k,
-                      workers=workers)
+                      workers=workers, robot_future=robot_future, robot_radius=robot_radius)
     report = run_bench(cfg)
     click.echo(report["markdown"])
     click.echo(timings_markdown(report["timings"]))
@@ -149,9 +167,12 @@ def table1_cmd(runs: tuple[str, ...], out: str | None) -> None:
 
 @main.command("models")
 def models_cmd() -> None:
-    """List the registered zoo models: the paper's rows, then the labelled variants (and what each is built on)."""
+    """List the registered zoo models: the paper's rows, then the labelled variants (what each is built on, and
+    whether it is generative, scored on k draws, or deterministic, scored on its one prediction)."""
     from trajkit.models import registry
 
     for n in registry.paper_then_variants():
         base = registry.base_of(n)
-        click.echo(f"{n}\t{registry.get(n).display_name}\t" + ("paper row" if base is None else f"variant of {base}"))
+        kind = "generative" if registry.get(n).generative else "deterministic"
+        click.echo(f"{n}\t{registry.get(n).display_name}\t" + ("paper row" if base is None else f"variant of {base}")
+                   + f"\t{kind}")

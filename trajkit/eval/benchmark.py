@@ -23,9 +23,9 @@ import pandas as pd
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, json_safe, write_texts
-from trajkit.eval import protocols
+from trajkit.eval import protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
-from trajkit.eval.metrics import CLOSE_RANGES_M
+from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
 from trajkit.models.training import train_config_for
@@ -55,6 +55,8 @@ class BenchConfig:
     protocol: str = "folds"  # one of protocols.PROTOCOLS
     max_test_windows: int | None = None  # a seeded draw of at most this many test windows (per fold and horizon)
     workers: int | None = None  # training processes (TrainConfig.workers); None: each config's own (default 1)
+    robot_future: str = "actual"  # the robot future the models predict with (robot_futures.ROBOT_FUTURES)
+    robot_radius: float = ROBOT_RADIUS_M  # m: the robot collision distance (metrics.collisions)
 
     def window_spec(self, pred: int) -> WindowSpec:
         """The windows of horizon `pred`: `obs` observed steps when given, else the paper's pairing."""
@@ -68,8 +70,8 @@ class BenchConfig:
 
 def paper_departures(cfg: BenchConfig) -> list[str] | None:
     """For --protocol paper: the settings of this run that are not the paper's (recorded in the report and printed
-    under Table 1); None for the other protocols. A protocol that cannot be the paper's (k = 0: no sampled
-    roll-outs) is an error."""
+    under Table 1; a robot future other than the actual one is one); None for the other protocols. A protocol that
+    cannot be the paper's (k = 0: no sampled roll-outs of the generative models) is an error."""
     if cfg.protocol != "paper":
         return None
     if cfg.k < 1:
@@ -82,6 +84,8 @@ def paper_departures(cfg: BenchConfig) -> list[str] | None:
         out.append("--quick")
     if cfg.k != 20:
         out.append(f"--k {cfg.k}")
+    if cfg.robot_future != "actual":
+        out.append(f"--robot-future {cfg.robot_future}")
     return out
 
 
@@ -182,8 +186,10 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     return model, info
 
 
-HEADLINE_WORDS = {"ade": "mean of k roll-outs feeding back draws, the paper's protocol",
-                  "ade_mean_fb": "the roll-out feeding back the means: k = 0, no sampling"}
+HEADLINE_WORDS = {"ade": "generative rows: mean of k roll-outs feeding back draws, the paper's protocol, with the "
+                         "mean-feedback roll-out as 'fb'; deterministic rows: their one prediction",
+                  "ade_mean_fb": "the roll-out feeding back the means: k = 0, no sampling; deterministic rows: their "
+                                 "one prediction"}
 """How a table's caption names its ADE/FDE pair."""
 
 SUMMARY_GROUPS = ("all", *(close_group(r) for r in CLOSE_RANGES_M))
@@ -195,6 +201,9 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     the tables (Table 1, close range, and the leave-one-out table with the published figures)."""
     if cfg.protocol not in protocols.PROTOCOLS:
         raise TrajkitError(f"unknown protocol {cfg.protocol!r}; known: {', '.join(protocols.PROTOCOLS)}")
+    robot_futures.check_robot_future(cfg.robot_future)
+    if not cfg.robot_radius > 0:
+        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {cfg.robot_radius:g}")
     departures = paper_departures(cfg)
     out = check_writable(cfg.out)  # made when the first file is written: a bad input leaves no empty folder
     cache = Path(cfg.cache) if cfg.cache else out / "models"
@@ -215,7 +224,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
             for name in cfg.models:
                 model, info = _train_or_load(name, fold, cfg, cache)
                 t0 = time.perf_counter()
-                recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed)
+                recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed, robot_future=cfg.robot_future,
+                                      robot_radius=cfg.robot_radius)
                 info["eval_s"] = round(time.perf_counter() - t0, 3)
                 info["test_windows"] = len(test)
                 timings.append(info)
@@ -223,6 +233,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
                 for _, r in summ[summ["group"].isin(SUMMARY_GROUPS)].iterrows():
                     results.append({"model": name, "display": model.display_name, "horizon": h, "obs": spec.obs_len,
                                     "dataset": fold.name or r["dataset"], "group": r["group"],
+                                    "generative": bool(model.generative),
                                     **{k: r[k] for k in ("agents", *METRICS)}})
     overall = [r for r in results if r["group"] == "all"]
     table = table1(overall, cfg.models, cfg.horizons)
@@ -232,15 +243,15 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
               "max_train_windows": cfg.max_train_windows, "max_val_windows": cfg.max_val_windows,
               "max_test_windows": cfg.max_test_windows, "k": cfg.k,
               "models": cfg.models, "obs": cfg.obs,
+              "deterministic": [n for n in cfg.models if not registry.get(n).generative],
+              "robot_future": cfg.robot_future, "robot_radius": cfg.robot_radius, "person_radius": PERSON_RADIUS_M,
               "horizons": cfg.horizons, "results": results, "timings": timings}
-    lead = (f"mean of k = {cfg.k} roll-outs feeding back draws (the paper's protocol)" if cfg.k
-            else "not computed (k = 0: no sampling)")
-    md = table_markdown(table) + (f"\nADE / FDE: {lead}; minADE / minFDE: the best of them; (mean fb): the roll-out "
-                                  "feeding back the means. Scored: "
-                                  "targets present at the final step (docs/metrics.md).\n")
+    md = table_markdown(table) + "\n" + lead_note(cfg.models, cfg.k, cfg.robot_future) + "\n"
     if departures is not None:
-        md += ("\nProtocol: the paper's (each zoo config's [train] as is; sampled roll-outs)"
+        md += ("\nProtocol: the paper's (each zoo config's [train] as is; generative models scored on sampled "
+               "roll-outs, deterministic ones on their one prediction)"
                + (f", except: {', '.join(departures)}" if departures else "") + ".\n")
+    md += "\n" + collisions_markdown(overall, cfg.models, cfg.horizons, cfg.robot_radius)
     close = close_markdown(results, cfg.models, cfg.horizons, cfg.k)
     if close:
         md += "\n" + close
@@ -252,10 +263,62 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     return report
 
 
+def lead_note(models: list[str], k: int, robot_future: str = "actual") -> str:
+    """The line under Table 1 that says what its ADE / FDE are, row by row: a generative model's mean over k draws,
+    a deterministic model's one prediction (named), and which robot future the models predicted with."""
+    gen = [registry.get(n).display_name for n in models if registry.get(n).generative]
+    det = [registry.get(n).display_name for n in models if not registry.get(n).generative]
+    parts = []
+    if gen:
+        parts.append(f"generative rows ({', '.join(gen)}): "
+                     + (f"the mean of k = {k} roll-outs feeding back draws (the paper's protocol); minADE / minFDE: "
+                        "the best of them" if k else "not computed (k = 0: no sampling)"))
+    if det:
+        parts.append(f"deterministic rows ({', '.join(det)}): their one prediction, for any k and seed (minADE / "
+                     "minFDE and (mean fb) equal it)")
+    future = {"actual": "the robot's actual future", "cv": "the robot's constant-velocity future",
+              "goal": "a straight line to the robot's actual end position"}[robot_future]
+    return (f"ADE / FDE: {'; '.join(parts)}. (mean fb): the roll-out feeding back the means (the most likely one). "
+            f"Predicted with {future} (--robot-future {robot_future}). Scored: targets present at the final step "
+            "(docs/metrics.md).")
+
+
+def collisions_markdown(results: list[dict[str, Any]], models: list[str], horizons: list[int],
+                        robot_radius: float = ROBOT_RADIUS_M) -> str:
+    """Per dataset and horizon, the collision rates of the mean-feedback roll-out (% of targets): Col-I / Col-II
+    (Trajnet++, people 2 x PERSON_RADIUS_M apart) / with the robot's actual future (within `robot_radius`)."""
+    df = pd.DataFrame(results)
+    datasets = sorted(df["dataset"].unique()) if len(df) else []
+    cols = ["Model"] + [f"{ds} {h}" for ds in datasets for h in horizons]
+    rows = []
+    for name in models:
+        row = [registry.get(name).display_name]
+        for ds in datasets:
+            for h in horizons:
+                sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h)]
+                row.append(" / ".join("–" if not len(sel) or pd.isna(sel[c].iloc[0]) else
+                                      f"{100 * float(sel[c].iloc[0]):.1f}" for c in ("col_i", "col_ii", "col_robot")))
+        rows.append(row)
+    return (f"Collisions (% of targets; the mean-feedback roll-out): Col-I / Col-II / robot. Col-I: within "
+            f"{2 * PERSON_RADIUS_M:g} m of another agent's predicted path, Col-II: of another agent's true path "
+            f"(Trajnet++, person radius {PERSON_RADIUS_M:g} m); robot: within {robot_radius:g} m of the robot's actual "
+            "future ('–' without one)\n\n"
+            + markdown.table(cols, rows, align=["---"] + ["---:"] * (len(cols) - 1), fmt=str))
+
+
+def lead_cell(sel: pd.DataFrame, k: int, generative: bool) -> str:
+    """The `headline(k)` ADE / FDE of a one-row selection, and for a generative model's draws (k > 0) the
+    mean-feedback pair beside it ('(fb ADE / FDE)'): every table shows both roll-outs."""
+    cell = pair_cell(sel, *headline(k))
+    if generative and k > 0 and cell != "–":
+        cell += f" (fb {pair_cell(sel, 'ade_mean_fb', 'fde_mean_fb')})"
+    return cell
+
+
 def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]) -> pd.DataFrame:
     """Table 1 layout: one row per model (display name first), per dataset and horizon the paper's ADE and FDE (m;
-    mean over k roll-outs feeding back draws, NaN when k = 0), their best-of-k, then the mean-feedback ADE and FDE
-    (labelled)."""
+    a generative model's mean over k roll-outs feeding back draws, NaN when k = 0; a deterministic model's one
+    prediction), their best-of-k, then the mean-feedback ADE and FDE (labelled)."""
     df = pd.DataFrame(results)
     datasets = sorted(df["dataset"].unique()) if len(df) else []
     rows = []
@@ -297,7 +360,7 @@ def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: l
             for h in horizons:
                 for g in SUMMARY_GROUPS:
                     sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h) & (df["group"] == g)]
-                    row.append(pair_cell(sel, *cols_ade_fde))
+                    row.append(lead_cell(sel, k, registry.get(name).generative))
             rows.append(row)
         first = df[(df["dataset"] == ds) & (df["horizon"] == horizons[0])]
         counts = ", ".join(f"{g}: {int(first.loc[first['group'] == g, 'agents'].max())}" for g in SUMMARY_GROUPS
@@ -322,8 +385,10 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
             row = [registry.get(name).display_name]
             for g in groups:
                 sel = df[(df["model"] == name) & (df["dataset"] == g) & (df["horizon"] == h)]
-                best = f" ({pair_cell(sel, 'min_ade', 'min_fde')})" if len(sel) and k else ""
-                row.append(pair_cell(sel, *headline(k)) + best)
+                sampled = len(sel) and k and registry.get(name).generative
+                row.append(pair_cell(sel, *headline(k)) + (f" ({pair_cell(sel, 'min_ade', 'min_fde')}; fb "
+                                                           f"{pair_cell(sel, 'ade_mean_fb', 'fde_mean_fb')})"
+                                                           if sampled else ""))
             rows.append(row)
         obs = int(df[df["horizon"] == h]["obs"].iloc[0]) if len(df[df["horizon"] == h]) else 0
         if (obs, h) == (8, 12) and hz is not None and abs(hz - 2.5) < 1e-9:
@@ -331,7 +396,7 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
                 rows.append([f"{pub} (Social GAN, published)"]
                             + [" / ".join(f"{v:.2f}" for v in by_group[g]) if g in by_group else "–" for g in groups])
         scenes = "; ".join(f"{g} = {', '.join(folds_used[g])}" for g in groups)
-        best = f" (best-of-{k} in brackets)" if k else ""
+        best = f" (generative rows: best-of-{k}; fb: the mean-feedback roll-out, in brackets)" if k else ""
         parts.append(f"Leave-one-out, {obs} -> {h} steps at {hz:g} Hz: ADE / FDE (m, {HEADLINE_WORDS[headline(k)[0]]})"
                      f"{best}, "
                      f"people present at every step; held out: {scenes}\n\n"

@@ -10,41 +10,55 @@ import pandas as pd
 import torch
 
 from trajkit.core import markdown
+from trajkit.core.errors import TrajkitError
 from trajkit.core.progress import progress
-from trajkit.eval import metrics
+from trajkit.eval import metrics, robot_futures
 from trajkit.models.base import TrajectoryModel, check_rate
 from trajkit.table.schema import AGENT_TYPES
 from trajkit.table.windows import WindowSet
 
-METRICS = ("ade", "fde", "min_ade", "min_fde", "ade_mean_fb", "fde_mean_fb", "nll")
-"""Per-record metrics (docs/metrics.md): the paper's ADE/FDE (mean over k roll-outs that feed back draws), best-of-k,
-ADE/FDE of the roll-out that feeds back the means, and the NLL of its Gaussians."""
+METRICS = ("ade", "fde", "min_ade", "min_fde", "ade_mean_fb", "fde_mean_fb", "nll", "col_i", "col_ii", "col_robot")
+"""Per-record metrics (docs/metrics.md): the paper's ADE/FDE (a generative model's mean over k roll-outs that feed
+back draws; a deterministic model's one prediction), best-of-k, ADE/FDE of the roll-out that feeds back the means,
+the NLL of its Gaussians, and whether that roll-out collides (Trajnet++ Col-I and Col-II, and with the robot)."""
 
 
 def headline(k: int) -> tuple[str, str]:
-    """The ADE/FDE columns a table leads with: the paper's sampled roll-outs, or (k = 0, no sampling) the
-    mean-feedback ones."""
+    """The ADE/FDE columns a table leads with: the paper's (sampled roll-outs; a deterministic model's one
+    prediction), or (k = 0, no sampling) the mean-feedback ones (a deterministic model's one prediction too)."""
     return ("ade", "fde") if k > 0 else ("ade_mean_fb", "fde_mean_fb")
 
 
-def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batch_size: int = 128, seed: int = 0
-                   ) -> pd.DataFrame:
+def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batch_size: int = 128, seed: int = 0,
+                   robot_future: str = "actual", robot_radius: float = metrics.ROBOT_RADIUS_M) -> pd.DataFrame:
     """Per-target records (dataset, scene, start_frame, agent_id, agent_type, has_robot, robot_dist (m to the
-    controlled agent at the last observed step, inf without one), close_range (within CLOSE_RANGE_M), METRICS).
+    controlled agent at the last observed step, inf without one), close_range (within CLOSE_RANGE_M),
+    robot_future_replaced (its window's robot future was replaced), METRICS).
 
     Scored: the targets present at the final predicted step, so that ADE and FDE average over the same agents.
-    `ade`/`fde` are the means over k roll-outs that each feed back draws (the paper's protocol; NaN when k = 0),
-    `min_ade`/`min_fde` the best of them, `ade_mean_fb`/`fde_mean_fb` and `nll` those of `predict` (means fed
-    back). Seeded: batch i draws with seed + i."""
+    A generative model (`model.generative`): `ade`/`fde` the means over k roll-outs that each feed back draws (the
+    paper's protocol; NaN when k = 0), `min_ade`/`min_fde` the best of them. A deterministic model is never
+    sampled: all four are its one prediction's (the means of `predict`), for any k and seed. `ade_mean_fb`/
+    `fde_mean_fb`, `nll` and the collisions (`metrics.collisions`, with `robot_radius` m for the robot) are those
+    of `predict` (means fed back). The model predicts with the robot future `robot_future`
+    (trajkit.eval.robot_futures); the robot collision compares with the actual one. Seeded: batch i draws with
+    seed + i."""
     check_rate(model, windows.hz, "evaluation windows")
+    robot_futures.check_robot_future(robot_future)
+    if not robot_radius > 0:
+        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {robot_radius:g}")
     recs: list[pd.DataFrame] = []
     for bi, batch in enumerate(progress(windows.batches(batch_size), desc=f"evaluate {model.name}",
                                         total=windows.n_batches(batch_size))):
         obs = batch.obs_len
+        fed, replaced = robot_futures.with_robot_future(batch, robot_future)
         with torch.no_grad():
-            pred = model.predict(batch)
-            samples = model.sample(batch, k, seed=seed + bi) if k > 0 else None
-        params = pred.params.detach().cpu().float()
+            pred = model.predict(fed)
+            params = pred.params.detach().cpu().float()
+            if not model.generative:
+                samples: torch.Tensor | None = params[None, ..., :2]  # the one prediction
+            else:
+                samples = model.sample(fed, k, seed=seed + bi).detach().cpu().float() if k > 0 else None
         sel = batch.target & batch.mask[:, :, -1]  # scored: present at the final step (ADE and FDE alike)
         gt = batch.pos[:, :, obs:][sel]
         fmask = batch.mask[:, :, obs:][sel]
@@ -54,11 +68,15 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
             "nll": metrics.nll(params[sel], gt, fmask),
         }
         if samples is not None:
-            s = samples.detach().cpu().float()[:, sel]
+            s = samples[:, sel]
             row["ade"] = metrics.mean_ade(s, gt, fmask)
             row["fde"] = metrics.mean_fde(s, gt, fmask)
             row["min_ade"] = metrics.min_ade(s, gt, fmask)
             row["min_fde"] = metrics.min_fde(s, gt, fmask)
+        cols = metrics.collisions(params[..., :2], batch.mask[:, :, obs - 1], batch.pos[:, :, obs:],
+                                  batch.mask[:, :, obs:], batch.robot_pos[:, obs:], batch.robot_mask[:, obs:],
+                                  robot_radius=robot_radius)
+        row.update({name: v[sel] for name, v in cols.items()})
         dist = metrics.robot_distance(batch.pos[:, :, obs - 1], batch.robot_pos[:, obs - 1], batch.has_robot)
         b_idx, _ = torch.nonzero(sel, as_tuple=True)
         b_np = b_idx.numpy()
@@ -71,6 +89,7 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
         df.insert(5, "has_robot", batch.has_robot[b_idx].numpy())
         df.insert(6, "robot_dist", dist[sel].numpy().astype(np.float64))
         df.insert(7, "close_range", df["robot_dist"].to_numpy() <= metrics.CLOSE_RANGE_M)
+        df.insert(8, "robot_future_replaced", replaced.cpu()[b_idx].numpy())
         recs.append(df)
     out = pd.concat(recs, ignore_index=True) if recs else pd.DataFrame(columns=["dataset", *METRICS])
     for m in METRICS:

@@ -64,6 +64,13 @@ class TrajectoryModel(ABC):
     reads_robot_plan: ClassVar[bool] = False
     """Whether predictions depend on the controlled agent's planned future (`robot_future`); tests hold every
     model to its word (ResponseRNN does, the baselines do not)."""
+    generative: ClassVar[bool]
+    """Whether the model is a sampler (docs/metrics.md): True for one whose prediction is a distribution that
+    evaluation draws roll-outs from (Social-LSTM and ResponseRNN sample their Gaussians, as in the paper), so its
+    ADE/FDE are the mean over k draws; False for a deterministic model (CTRV, RED: the paper's are one forecast
+    each), scored on its one prediction under every protocol, whose `sample` returns k identical copies of
+    `predict`'s means (`point_samples`). Every registered model declares it (the registry refuses one that does
+    not)."""
 
     def __init__(self, config: dict[str, Any] | None = None):
         self.config: dict[str, Any] = dict(config or {})
@@ -160,6 +167,13 @@ def check_rate(model: TrajectoryModel, hz: float, source: str = "windows") -> No
                            f"are at {float(hz):g} Hz")
 
 
+def point_samples(pred: Prediction, k: int) -> torch.Tensor:
+    """The `sample` of a deterministic model (`generative = False`): k identical copies [k, B, N, P, 2] of its one
+    prediction, the means of `pred`."""
+    mean = pred.params[..., :2]
+    return mean.unsqueeze(0).expand(k, *mean.shape).clone()
+
+
 def chunked_samples(batch: Batch, k: int, budget: int, roll: Callable[[Batch], torch.Tensor]) -> torch.Tensor:
     """k sampled roll-outs per window, [k, B, N, P, 2], in passes of windows whose graphs hold at most about
     `budget / k` edges (bounded memory); `roll(sub)` returns the k roll-outs of the windows `sub` as [k * b, ...]."""
@@ -181,6 +195,8 @@ class TorchTrajectoryModel(TrajectoryModel):
     """
 
     default_config: ClassVar[dict[str, Any]] = {}
+    generative: ClassVar[bool] = True
+    """The default `sample` draws from `predict`'s Gaussians: a sampler, unless a subclass says otherwise."""
 
     def __init__(self, config: dict[str, Any] | None = None):
         super().__init__(check_config(getattr(self, "name", type(self).__name__), self.default_config, config,

@@ -5,6 +5,8 @@ Speed and turn rate are weighted averages (weights rising linearly towards the p
 tangent at the chord's mid-time, and chord speed underestimates arc speed by sin(w dt/2)/(w dt/2); both are
 corrected, so exact circular motion is reproduced exactly. Zero turn rate falls back to a straight line.
 Numpy on the CPU: no network, no gradient; `fit` only measures residual sigmas (per step, per axis, and rho).
+Deterministic (`generative = False`), as the paper's CTRV ("a weighted average of the most recent 8 timesteps"): it
+is scored on its one forecast; the sigmas give its NLL only.
 """
 
 from __future__ import annotations
@@ -20,11 +22,11 @@ from trajkit.models.base import (
     TrajectoryModel,
     check_config,
     horizon_of,
+    point_samples,
     read_horizon,
     read_model_meta,
     write_model_meta,
 )
-from trajkit.models.gaussian import samples
 from trajkit.table.batch import Batch, Prediction, require_finite
 from trajkit.table.schema import GRID_HZ
 
@@ -83,6 +85,7 @@ class CTRV(TrajectoryModel):
     """Constant turn rate and velocity; sigmas per horizon step fitted on training residuals."""
 
     display_name = "CTRV"
+    generative = False  # one closed-form forecast per agent
     default_config: ClassVar[dict[str, Any]] = {"window": 8, "min_speed": 0.05, "fit_windows": 5000}
 
     def __init__(self, config: dict[str, Any] | None = None):
@@ -151,9 +154,8 @@ class CTRV(TrajectoryModel):
         return Prediction(params=torch.from_numpy(params).to(batch.pos.device))
 
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
-        """k draws, one standard-normal offset per trajectory for all steps (CTRV's errors grow along a path)."""
-        pred = self.predict(batch, robot_future)
-        return samples(pred.params, k, torch.Generator().manual_seed(seed), time_correlated=True)
+        """k identical copies of the one forecast (deterministic: `seed` changes nothing)."""
+        return point_samples(self.predict(batch, robot_future), k)
 
     def save(self, directory: str | Path) -> Path:
         """Write model.json: config, horizon, statistics, and the fitted sigmas/rho."""

@@ -8,6 +8,8 @@ paper's section 4.2: "using position as output, as performed in SLSTM and RED") 
 relative to the last observed position (the frame RED's displacement input lives in: it never sees where the agent
 is), in displacement units; with `output = "displacement"` (the variant red_disp) over each step's displacement,
 positions being the cumulative sum (means and covariances add). Loss: NLL of the true future positions.
+Deterministic (`generative = False`), as the paper's RED (Becker et al.'s Seq2Seq baseline): scored on its means,
+one forecast per agent; `red_sampled` is the labelled variant that draws from its Gaussians.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import torch
 from torch import nn
 
 from trajkit.models import registry
-from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice
+from trajkit.models.base import OUTPUTS, TorchTrajectoryModel, check_choice, point_samples
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, params_from_raw, samples
 from trajkit.models.motion import displacement_scale, fill_observed
 from trajkit.table.batch import Batch, Prediction
@@ -60,6 +62,7 @@ class RED(TorchTrajectoryModel):
     """RNN encoder-decoder (2 LSTM layers x 64 units) over standardised relative motion; bivariate Gaussian output."""
 
     display_name = "RED"
+    generative = False  # the paper's RED: one forecast per agent (red_sampled draws from the Gaussians)
     default_config: ClassVar[dict[str, Any]] = {"hidden": 64, "layers": 2, "embed": 32, "output": "position"}
     legacy_config: ClassVar[dict[str, Any]] = {"output": "displacement"}  # before issue 12
 
@@ -184,8 +187,11 @@ class RED(TorchTrajectoryModel):
 
     @torch.inference_mode()
     def sample(self, batch: Batch, k: int, robot_future: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
-        """k trajectories [k, B, N, P, 2]: a draw from each step's position Gaussian (position output), or from each
-        step's displacement Gaussian summed along the path (displacement output)."""
+        """k trajectories [k, B, N, P, 2]: deterministic (`red`, `red_disp`), k copies of the means; generative
+        (`red_sampled`), a draw from each step's position Gaussian (position output), or from each step's
+        displacement Gaussian summed along the path (displacement output)."""
+        if not self.generative:
+            return point_samples(self.predict(batch, robot_future), k)
         batch = self.prepared(batch, robot_future)
         b, n = batch.pos.shape[:2]
         pos, mask, present = self._observed(batch)
@@ -213,3 +219,12 @@ class REDDisplacement(RED):
     default_config: ClassVar[dict[str, Any]] = {**RED.default_config, "output": "displacement"}
     fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
         "output": ("displacement", "the displacement-output variant", "red for the paper's position output")}
+
+
+@registry.register("red_sampled")
+class REDSampled(RED):
+    """Variant: RED scored as a sampler, its k roll-outs drawn from its per-step Gaussians (the scoring of every RED
+    row before issue 22), instead of the paper's deterministic RED (zoo/red_sampled.toml)."""
+
+    display_name = "RED (sampled)"
+    generative = True

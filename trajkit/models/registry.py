@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from trajkit.core import resources
 from trajkit.core.errors import TrajkitError
@@ -16,8 +17,25 @@ BUILTIN = ("ctrv", "red", "response_rnn", "social_lstm")
 """The built-in model modules of trajkit.models, imported on first look-up so that they register themselves."""
 
 _MODELS: Registry[type[TrajectoryModel]] = Registry("model", lambda: (f"trajkit.models.{m}" for m in BUILTIN))
-register = _MODELS.register
-"""Class decorator: register a TrajectoryModel subclass under a name (`@registry.register("red")`)."""
+M = TypeVar("M", bound=type[TrajectoryModel])
+
+
+def register(name: str) -> Callable[[M], M]:
+    """Class decorator: register a TrajectoryModel subclass under a name (`@registry.register("red")`); a class
+    that does not declare `generative` (True or False: TrajectoryModel's docs) is refused, so that evaluation
+    knows whether to score draws or the one prediction."""
+    add = _MODELS.register(name)
+
+    def deco(cls: M) -> M:
+        if not isinstance(getattr(cls, "generative", None), bool):
+            raise TypeError(f"model {name!r} ({cls.__qualname__}) must declare generative: ClassVar[bool] "
+                            "(True: a sampler; False: deterministic, scored on its one prediction)")
+        add(cls)
+        return cls
+
+    return deco
+
+
 names = _MODELS.names
 """Registered model names, in registration order."""
 

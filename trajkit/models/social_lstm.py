@@ -206,6 +206,7 @@ class SocialLSTM(TorchTrajectoryModel):
     """Social-LSTM: shared per-agent LSTM (128) with occupancy-grid social pooling; bivariate Gaussian output."""
 
     display_name = "SLSTM"
+    generative = True  # the paper samples its Gaussians, feeding each draw back (docs/metrics.md)
     default_config: ClassVar[dict[str, Any]] = {
         "hidden": 128,  # LSTM size
         "embed": 64,  # ReLU embedding of the position
