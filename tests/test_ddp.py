@@ -136,7 +136,10 @@ def _same_curve(a: list[dict], b: list[dict]) -> None:
     for x, y in zip(a, b, strict=True):
         assert math.isclose(x["train_loss"], y["train_loss"], rel_tol=1e-5), (x, y)
         assert math.isclose(x["val_loss"], y["val_loss"], rel_tol=1e-5), (x, y)
+        # rank 0's roll-out validation, broadcast: that of one process on (to float order) the same weights
+        assert all(math.isclose(x[f], y[f], rel_tol=1e-4) for f in ("rollout_ade", "rollout_fde", "rollout_nll"))
         assert (x["best"], x["train_windows"], x["val_windows"]) == (y["best"], y["train_windows"], y["val_windows"])
+        assert (x["select"], x["rollout_agents"]) == (y["select"], y["rollout_agents"])
 
 
 def test_two_ranks_train_like_one_process_and_only_rank0_writes(setup):

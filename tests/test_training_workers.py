@@ -51,7 +51,10 @@ def test_two_workers_train_like_one_and_resume_across_counts(splits, tmp_path):
     assert h3[:2] == h2
     for a, b in zip(h1, h3, strict=True):
         assert _close(a["train_loss"], b["train_loss"]) and _close(a["val_loss"], b["val_loss"]), (a, b)
+        # the roll-out validation is rank 0's on the shared weights: that of one process, the same epoch kept
+        assert all(math.isclose(a[f], b[f], rel_tol=1e-4) for f in ("rollout_ade", "rollout_fde", "rollout_nll"))
         assert (a["best"], a["train_windows"], a["val_windows"]) == (b["best"], b["train_windows"], b["val_windows"])
+        assert (a["select"], a["rollout_agents"]) == (b["select"], b["rollout_agents"])
         assert b["windows_per_s"] > 0
     ref = one.net.state_dict()
     for k, v in two.net.state_dict().items():
@@ -93,3 +96,17 @@ def test_shares_are_contiguous_and_balanced(splits):
     cost = (n * (n + 1)).tolist()
     halves = [sum(cost[s]) for s in shares(batch, 2)]
     assert abs(halves[0] - halves[1]) <= max(cost)
+
+
+def test_a_failing_rollout_validation_stops_every_worker(splits, monkeypatch):
+    """Rank 0 alone rolls out; its failure reaches the other ranks through the broadcast, so none waits on."""
+    from trajkit.models import rollout_val
+
+    def broken(*a, **k):
+        raise TrajkitError("roll-out broke")
+
+    monkeypatch.setattr(rollout_val, "rollout_validation", broken)
+    with pytest.raises(TrajkitError, match="roll-out broke"):
+        _fit(splits, epochs=2, workers=2)
+    assert not multiprocessing.active_children()
+    assert not torch.distributed.is_initialized()

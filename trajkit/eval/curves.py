@@ -1,6 +1,7 @@
-"""Learning curves: the per-epoch training and validation losses that training records beside every trained model
-(`train_log.jsonl`, by `trajkit train` and in each model folder of a bench cache), drawn as one matplotlib figure
-with a Markdown summary, so that a reader sees whether each run had converged when it stopped."""
+"""Learning curves: the per-epoch training and validation losses, and the roll-out validation (mean-feedback
+ADE/FDE and NLL, trajkit.models.rollout_val), that training records beside every trained model (`train_log.jsonl`,
+by `trajkit train` and in each model folder of a bench cache), drawn as one matplotlib figure with a Markdown
+summary, so that a reader sees which epoch was kept, by which metric, and whether each run had converged."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path
+from trajkit.models.rollout_val import value
 from trajkit.models.training import LOG_FILE
 
 
@@ -24,13 +26,23 @@ class Run:
     epochs: list[dict[str, Any]]
 
     @property
+    def select(self) -> str:
+        """The metric the run kept its checkpoint by (logs from before roll-out validation: the validation loss)."""
+        return str(self.epochs[-1].get("select", "val_loss"))
+
+    @property
     def best(self) -> dict[str, Any]:
-        """The epoch with the lowest validation loss."""
-        return min(self.epochs, key=lambda e: e["val_loss"])
+        """The epoch kept: the lowest `select` metric (the first of equals, as training keeps it)."""
+        return min(self.epochs, key=lambda e: value(e, self.select))
+
+    @property
+    def has_rollout(self) -> bool:
+        """Whether the log records a roll-out validation."""
+        return any(e.get("rollout_fde") is not None for e in self.epochs)
 
     @property
     def still_improving(self) -> bool:
-        """Whether the best validation loss came at the last epoch: the run had not converged when it stopped."""
+        """Whether the kept epoch is the last: the run had not converged when it stopped."""
         return self.best["epoch"] == self.epochs[-1]["epoch"]
 
 
@@ -93,18 +105,29 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
     return runs
 
 
+def _fmt(v: Any) -> str:
+    """A logged figure to three decimals; '–' when it is missing."""
+    return f"{float(v):.3f}" if isinstance(v, int | float) else "–"
+
+
 def summary_markdown(runs: list[Run]) -> str:
-    """One row per run: epochs, best epoch and validation loss, last validation loss, and whether it converged."""
-    rows = [[r.label, len(r.epochs), r.best["epoch"], f"{r.best['val_loss']:.3f}", f"{r.epochs[-1]['val_loss']:.3f}",
-             "not yet: best at the last epoch" if r.still_improving else "validation stopped improving"]
-            for r in runs]
-    return markdown.table(["run", "epochs", "best epoch", "best val loss", "last val loss", "converged?"], rows,
-                          align=["---", "---:", "---:", "---:", "---:", "---"], fmt=str)
+    """One row per run: epochs, the metric it kept its checkpoint by, the kept epoch and its value, the last
+    epoch's value, the kept epoch's validation loss and roll-out ADE / FDE, and whether it converged."""
+    rows = []
+    for r in runs:
+        b, sel = r.best, r.select
+        rows.append([r.label, len(r.epochs), sel, b["epoch"], _fmt(b.get(sel)), _fmt(r.epochs[-1].get(sel)),
+                     _fmt(b["val_loss"]), f"{_fmt(b.get('rollout_ade'))} / {_fmt(b.get('rollout_fde'))}",
+                     "not yet: best at the last epoch" if r.still_improving else "validation stopped improving"])
+    return markdown.table(["run", "epochs", "kept by", "kept epoch", "kept value", "last value", "val loss (kept)",
+                           "roll-out ADE / FDE m (kept)", "converged?"], rows,
+                          align=["---", "---:", "---", "---:", "---:", "---:", "---:", "---:", "---"], fmt=str)
 
 
 def plot_runs(runs: list[Run], out: str | Path, title: str = "") -> Path:
-    """One panel per run (training and validation loss per epoch, the best epoch marked), written atomically as a
-    PNG to `out`."""
+    """One panel per run, written atomically as a PNG to `out`: training and validation loss and the roll-out NLL
+    per epoch (left axis, nats), the roll-out ADE and FDE (right axis, metres) where logged, the kept epoch
+    marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,19 +137,32 @@ def plot_runs(runs: list[Run], out: str | Path, title: str = "") -> Path:
     cols = min(3, len(runs))
     rows = -(-len(runs) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    handles: dict[str, Any] = {}
     for ax, r in zip(axes.flat, runs, strict=False):
         ep = [e["epoch"] for e in r.epochs]
-        ax.plot(ep, [e["train_loss"] for e in r.epochs], label="train", color="tab:blue")
-        ax.plot(ep, [e["val_loss"] for e in r.epochs], label="validation", color="tab:orange")
-        ax.plot([r.best["epoch"]], [r.best["val_loss"]], "o", color="tab:orange")
-        ax.set_title(r.label if len(r.label) <= 40 else r.label[:37] + "...", fontsize=8)
+        lines = [ax.plot(ep, [e["train_loss"] for e in r.epochs], label="train loss", color="tab:blue")[0],
+                 ax.plot(ep, [e["val_loss"] for e in r.epochs], label="val loss (teacher-forced)",
+                         color="tab:orange")[0]]
+        if r.has_rollout:
+            lines.append(ax.plot(ep, [_nan(e.get("rollout_nll")) for e in r.epochs], "--", color="tab:red",
+                                 label="roll-out NLL")[0])
+            metres = ax.twinx()
+            for key, colour, label in (("rollout_ade", "tab:green", "roll-out ADE (m)"),
+                                       ("rollout_fde", "tab:purple", "roll-out FDE (m)")):
+                lines.append(metres.plot(ep, [_nan(e.get(key)) for e in r.epochs], ":", marker=".", color=colour,
+                                         label=label)[0])
+            metres.set_ylabel("metres", fontsize=8)
+        ax.axvline(r.best["epoch"], color="grey", lw=0.8, ls="-.")
+        handles.update({ln.get_label(): ln for ln in lines})
+        ax.set_title((r.label if len(r.label) <= 32 else r.label[:29] + "...") + f" (kept by {r.select})",
+                     fontsize=8)
         ax.set_xlabel("epoch")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_ylabel("loss (NLL)")
+        ax.set_ylabel("loss, NLL (nats)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(runs):]:
         ax.set_visible(False)
-    axes.flat[0].legend(fontsize=8)
+    axes.flat[0].legend(list(handles.values()), list(handles), fontsize=7)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -135,3 +171,8 @@ def plot_runs(runs: list[Run], out: str | Path, title: str = "") -> Path:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return out
+
+
+def _nan(v: Any) -> float:
+    """A logged figure as a float, NaN where missing (a gap in the curve)."""
+    return float(v) if isinstance(v, int | float) else float("nan")

@@ -11,9 +11,10 @@ and takes a contiguous share of each batch's windows (`shares`: balanced by the 
 back-propagates the sum of its loss terms; one all-reduce per batch adds the gradient sums, which parameters got a
 gradient, the loss sums and term counts (`Group.reduce`); every rank then divides by the global count, clips and
 steps: the single-process gradient of the batch's mean loss, as `training._run_epoch` computes it for a batch
-split into passes. Validation losses are the global sum over count too, so history, best epoch and early stopping
-are the same on every rank. A failure on any rank (a diverged loss, an exception) is part of the same all-reduce,
-so all ranks stop at the same batch and the caller sees the failing rank's error.
+split into passes. Validation losses are the global sum over count too, and the roll-out validation is rank 0's,
+broadcast (`rank0_floats`), so history, best epoch and early stopping are the same on every rank. A failure on
+any rank (a diverged loss, an exception) is part of the same all-reduce, so all ranks stop at the same batch and the
+caller sees the failing rank's error.
 
 Rank 0 is the calling process (its model ends up with the trained weights; it alone writes checkpoints and logs);
 ranks 1.. are processes started with the `spawn` method (`launch`). The other way of forming the same Group is
@@ -177,6 +178,29 @@ def run_epoch(group: Group, model: Any, windows: WindowSet, cfg: Any, epoch: int
             if hasattr(batches, "set_postfix"):
                 batches.set_postfix(loss=f"{total / n:.4f}")
     return (total / n if n else float("nan")), n
+
+
+def rank0_floats(group: Group, fn: Callable[[], list[float]], n: int) -> list[float]:
+    """`fn()` (n floats) computed on rank 0 alone and broadcast to every rank, in one collective; a failure there
+    is raised on rank 0 and is a PeerFailed on the others, so all stop together. For the roll-out validation, which
+    one rank computes on the weights every rank shares: the same figures, and so the same best epoch and early
+    stop, everywhere, and those of one process."""
+    values, error = [0.0] * n, None
+    if group.rank == 0:
+        try:
+            values = [float(v) for v in fn()]
+            if len(values) != n:
+                raise ValueError(f"rank0_floats: expected {n} values, got {len(values)}")
+        except Exception as e:  # the other ranks wait in the broadcast: it must still happen
+            values, error = [0.0] * n, e
+    buf = torch.tensor([*values, float(error is not None)], dtype=torch.float64, device=group.device)
+    dist.broadcast(buf, src=0)
+    if error is not None:
+        raise error
+    out = buf.tolist()
+    if out[-1]:
+        raise PeerFailed("training worker 0 failed in the roll-out validation")
+    return out[:-1]
 
 
 def forget_caches(net: torch.nn.Module) -> None:

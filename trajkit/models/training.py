@@ -3,10 +3,13 @@
 Paper settings by default (Adam, learning rate 0.003, global gradient-norm clipping at 10). Seeded and deterministic
 on CPU: batch order comes from numpy Generator(seed + epoch), weights from torch.manual_seed(seed). With `out_dir`,
 a checkpoint is written atomically after every epoch (`checkpoint.pt`) and every epoch is a line of `train_log.jsonl`;
-`resume=True` continues from the checkpoint, refusing one of another model, config or horizon. With `workers` > 1 the
-same loop runs data-parallel over that many local processes (trajkit.models.distributed): the same curve up to float
-summation order, every core busy. With `ddp` it runs as one rank of a torchrun launch (trajkit.models.ddp), rank 0
-alone writing checkpoints and the log.
+`resume=True` continues from the checkpoint, refusing one of another model, config or horizon. Every epoch also rolls
+the model out on (at most `max_rollout_windows` of) the validation windows (trajkit.models.rollout_val: mean-feedback
+ADE/FDE and NLL, what `trajkit evaluate` scores), and the checkpoint kept is the best by `select`: a roll-out metric
+by default, since the teacher-forced loss does not see the spread collapse when the model feeds back its outputs
+(docs/training.md). With `workers` > 1 the same loop runs data-parallel over that many local processes
+(trajkit.models.distributed): the same curve up to float summation order, every core busy. With `ddp` it runs as one
+rank of a torchrun launch (trajkit.models.ddp), rank 0 alone writing checkpoints and the log.
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
-from trajkit.models import ddp, distributed
+from trajkit.models import ddp, distributed, rollout_val
+from trajkit.models.rollout_val import DEFAULT_SELECT, Select
 
 if TYPE_CHECKING:
     from trajkit.table.windows import WindowSet
@@ -45,6 +49,10 @@ class Trainable(Protocol):
     def loss(self, batch: Any) -> torch.Tensor: ...
 
     def loss_terms(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def predict(self, batch: Any) -> Any: ...
+
+    def sample(self, batch: Any, k: int, robot_future: Any = None, seed: int = 0) -> torch.Tensor: ...
 
     def identity(self) -> dict[str, Any]: ...
 
@@ -65,11 +73,16 @@ class TrainConfig:
     batch_size: int = 64
     lr: float = 3e-3
     clip_norm: float = 10.0
-    patience: int = 5  # epochs without a better validation loss before stopping; 0: never stop early
+    patience: int = 5  # epochs without a better `select` metric before stopping; 0: never stop early
     seed: int = 0
     device: str = "cpu"
     max_train_windows: int | None = None
     max_val_windows: int | None = None
+    select: Select = DEFAULT_SELECT  # the validation metric that keeps the checkpoint (lower is better): "val_loss"
+    #   (teacher-forced), or the mean-feedback roll-out's "rollout_ade", "rollout_fde" (m), "rollout_nll" (nats)
+    max_rollout_windows: int | None = 256  # validation windows (a seeded draw) rolled out every epoch; None: all;
+    #   0: none (only with select = "val_loss")
+    rollout_samples: int = 0  # sampled roll-outs per window also scored each epoch (logged, never selected by)
     max_edges: int = 20000  # a batch whose graphs hold more edges is split into passes (about 5 KB per edge-step)
     out_dir: str | None = None
     resume: bool = False
@@ -89,10 +102,14 @@ class TrainConfig:
 
         `workers` and `ddp` are left out, like `device`: data-parallel training gives the weights of one process up
         to the order of float sums, so a model trained on 2 workers serves a cache lookup (or a resume) for 1 and
-        back."""
+        back. The roll-out settings count only when the checkpoint is kept by a roll-out metric (the sampled
+        roll-outs are only logged), so a `val_loss` run has the identity it had before roll-out validation."""
         d = asdict(self)
-        for k in ("out_dir", "resume", "device", "workers", "ddp"):
+        for k in ("out_dir", "resume", "device", "workers", "ddp", "rollout_samples"):
             d.pop(k)
+        if d["select"] == "val_loss":
+            d.pop("select")
+            d.pop("max_rollout_windows")
         if d["lazy_buffer_rows"] is None:  # in memory: the identity models had before lazy windows existed
             d.pop("lazy_buffer_rows")
         return d
@@ -158,7 +175,7 @@ class _Progress:
     """Where a training run stands between epochs (what a checkpoint holds besides the weights and optimiser)."""
 
     history: list[dict[str, Any]] = field(default_factory=list)
-    best_val: float = float("inf")
+    best_val: float = float("inf")  # of the metric TrainConfig.select names
     best_state: dict[str, torch.Tensor] | None = None
     bad_epochs: int = 0
     start_epoch: int = 0
@@ -170,7 +187,8 @@ EpochFn = Callable[["Trainable", "WindowSet", TrainConfig, int, "torch.optim.Opt
 
 def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainConfig
                 ) -> list[dict[str, Any]]:
-    """Train `model.net` with `model.loss`; keep the weights of the best validation epoch. Returns the history."""
+    """Train `model.net` with `model.loss`; keep the weights of the epoch best by `cfg.select` on the validation
+    windows `val` (an error when there are none). Returns the history."""
     if cfg.workers < 1:
         raise TrajkitError(f"train config: workers must be at least 1 (processes training in parallel), got "
                            f"{cfg.workers}")
@@ -186,7 +204,7 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
         raise TrajkitError("no training windows")
     group = ddp.join(cfg.device) if cfg.ddp else None  # (train_named joined already: the same group)
     train = train.limit(cfg.max_train_windows, seed=cfg.seed)
-    val = val.limit(cfg.max_val_windows, seed=cfg.seed + 1)
+    val = _checked_val(val, cfg)
     run, opt_state = _Progress(), None
     ident = {**model.identity(), "train": cfg.resume_identity(), "data_hash": train.data_hash}
     # rank 0 alone makes the folder and reads the checkpoint, and hands the checkpoint to the other ranks
@@ -202,15 +220,15 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
         opt.load_state_dict(opt_state)
     if group is not None:  # a torchrun rank: the same loop as a spawned rank, every rank with rank 0's weights
         ddp.same_weights(group, model.net)
-        _epochs(model, opt, train, val, cfg, run, functools.partial(distributed.run_epoch, group), out, ident)
+        _epochs(model, opt, train, val, cfg, run, group, out, ident)
     elif cfg.workers == 1 or run.start_epoch >= cfg.epochs:  # (a finished run resumed: no processes to start)
-        _epochs(model, opt, train, val, cfg, run, _run_epoch, out, ident)
+        _epochs(model, opt, train, val, cfg, run, None, out, ident)
     else:
         # rank 0 is this process; the others get copies of everything (resumed state included) and run the same loop
         distributed.forget_caches(model.net)
         payload = (model, opt.state_dict(), train, val, cfg, run, torch.get_rng_state())
         with distributed.launch(cfg.workers, _worker_setup, _worker, payload) as group:
-            _epochs(model, opt, train, val, cfg, run, functools.partial(distributed.run_epoch, group), out, ident)
+            _epochs(model, opt, train, val, cfg, run, group, out, ident)
     if run.best_state is not None:
         model.net.load_state_dict(run.best_state)
         model.net.to(model.device)
@@ -218,13 +236,45 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
     return run.history
 
 
+def _checked_val(val: WindowSet, cfg: TrainConfig) -> WindowSet:
+    """The validation windows training reads (at most cfg.max_val_windows, seeded); an error when there are none,
+    or none that a roll-out metric can score, or roll-out settings that cannot select."""
+    if cfg.max_rollout_windows is not None and cfg.max_rollout_windows < 0 or cfg.rollout_samples < 0:
+        raise TrajkitError(f"train config: max_rollout_windows and rollout_samples must be >= 0, got "
+                           f"{cfg.max_rollout_windows} and {cfg.rollout_samples}")
+    if cfg.max_rollout_windows == 0 and cfg.select != "val_loss":
+        raise TrajkitError(f"train config: select = {cfg.select!r} needs roll-out validation windows; "
+                           "max_rollout_windows = 0 leaves none (use select = \"val_loss\" or a cap > 0)")
+    if len(val) == 0:
+        raise TrajkitError("no validation windows: the validation split is empty, so there is nothing to keep the "
+                           "best epoch by (nor to stop early on); use a table with more frames per scene or a "
+                           "shorter horizon")
+    val = val.limit(cfg.max_val_windows, seed=cfg.seed + 1)
+    if len(val) == 0:
+        raise TrajkitError(f"no validation windows: max_val_windows = {cfg.max_val_windows} leaves none")
+    if cfg.select != "val_loss" and rollout_val.scored_agents(_rollout_windows(val, cfg), cfg.batch_size) == 0:
+        raise TrajkitError(f"no validation windows with a target present at the final step, so select = "
+                           f"{cfg.select!r} has nothing to score; use select = \"val_loss\"")
+    return val
+
+
+def _rollout_windows(val: WindowSet, cfg: TrainConfig) -> WindowSet:
+    """The validation windows rolled out every epoch: a seeded draw of at most cfg.max_rollout_windows."""
+    return val.limit(cfg.max_rollout_windows, seed=cfg.seed + 2)
+
+
 def _open_out(cfg: TrainConfig, ident: dict[str, Any]) -> tuple[Path | None, dict[str, Any] | None]:
     """The output folder (created), and with `resume` its checkpoint when there is one, refused when it is of
-    another model, config, horizon or data."""
+    another model, config, horizon or data, or kept its best epoch by another metric."""
     out = ensure_writable_dir(cfg.out_dir) if cfg.out_dir else None
     if out is None or not cfg.resume or not (out / CHECKPOINT_FILE).is_file():
         return out, None
     ck = load_tensors(out / CHECKPOINT_FILE)
+    kept_by = ck.get("select", "val_loss")  # (checkpoints from before roll-out validation: the teacher-forced loss)
+    if kept_by != cfg.select:
+        raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint kept its best epoch by {kept_by!r}, this run by "
+                           f"{cfg.select!r} (train config select); resume with select = {kept_by!r}, or use "
+                           "another --out or drop --resume")
     if ck.get("identity") != json.loads(json.dumps(ident)):
         raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint is of another model, config, horizon or data "
                            f"({ck.get('identity', {}).get('name')!r}, {ck.get('identity', {}).get('config')}); "
@@ -260,37 +310,59 @@ def _worker_setup(payload: tuple[Any, ...]) -> tuple[Any, ...]:
 def _worker(group: distributed.Group, state: tuple[Any, ...]) -> None:
     """A spawned rank of a data-parallel run: the loop on its copies, writing nothing (rank 0 keeps the results)."""
     model, opt, train, val, cfg, run = state
-    _epochs(model, opt, train, val, cfg, run, functools.partial(distributed.run_epoch, group), None, None)
+    _epochs(model, opt, train, val, cfg, run, group, None, None)
 
 
 def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val: WindowSet, cfg: TrainConfig,
-            run: _Progress, run_epoch: EpochFn, out: Path | None, ident: dict[str, Any] | None) -> None:
-    """The epochs from `run.start_epoch`: train, validate, keep the best state, stop early; with `out`, a
-    checkpoint and the log after every epoch. Updates `run`."""
+            run: _Progress, group: distributed.Group | None, out: Path | None, ident: dict[str, Any] | None) -> None:
+    """The epochs from `run.start_epoch`: train, validate (teacher-forced loss and roll-out), keep the state best
+    by cfg.select, stop early; with `out`, a checkpoint and the log after every epoch. In one process, or as a rank
+    of `group`. Updates `run`."""
+    run_epoch: EpochFn = _run_epoch if group is None else functools.partial(distributed.run_epoch, group)
+    roll = _rollout_windows(val, cfg) if cfg.max_rollout_windows != 0 else None
     for epoch in range(run.start_epoch, cfg.epochs):
         if cfg.patience and run.bad_epochs >= cfg.patience:  # patience 0: no early stopping (the paper)
             break
         t0 = time.perf_counter()
         train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)
         dt = time.perf_counter() - t0
-        val_loss, n_val = run_epoch(model, val, cfg, epoch, None) if len(val) else (train_loss, 0)
-        improved = val_loss < run.best_val
+        val_loss, n_val = run_epoch(model, val, cfg, epoch, None)
+        val_s = time.perf_counter() - t0 - dt
+        entry: dict[str, Any] = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss}
+        if roll is not None:
+            entry.update(_rollout(model, roll, cfg, group), rollout_windows=len(roll))
+        score = rollout_val.value(entry, cfg.select)
+        improved = score < run.best_val
         if improved:
-            run.best_val, run.bad_epochs = val_loss, 0
+            run.best_val, run.bad_epochs = score, 0
             run.best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.net.state_dict().items()})
         else:
             run.bad_epochs += 1
-        # windows_per_s: every worker's windows (n_train counts whole batches) over the epoch's wall time
-        run.history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, "best": improved,
-                            "train_windows": n_train, "val_windows": n_val, "train_s": round(dt, 4),
-                            "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
+        # windows_per_s: every worker's windows (n_train counts whole batches) over the training pass's wall time
+        entry.update({"select": cfg.select, "best": improved, "train_windows": n_train, "val_windows": n_val,
+                      "train_s": round(dt, 4), "val_s": round(val_s, 4),
+                      "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
+        run.history.append(entry)
         if out is not None:
             with atomic_path(out / CHECKPOINT_FILE) as tmp:
                 torch.save({"identity": ident, "epoch": epoch, "net": model.net.state_dict(),
-                            "opt": opt.state_dict(), "history": run.history, "best_val": run.best_val,
-                            "bad_epochs": run.bad_epochs, "best_state": run.best_state, "extra": model.extra,
-                            "torch_rng": torch.get_rng_state()}, tmp)
+                            "opt": opt.state_dict(), "history": run.history, "select": cfg.select,
+                            "best_val": run.best_val, "bad_epochs": run.bad_epochs, "best_state": run.best_state,
+                            "extra": model.extra, "torch_rng": torch.get_rng_state()}, tmp)
             write_text_atomic(out / LOG_FILE, "".join(json.dumps(h) + "\n" for h in run.history))
+
+
+def _rollout(model: Trainable, windows: WindowSet, cfg: TrainConfig, group: distributed.Group | None
+             ) -> dict[str, Any]:
+    """The roll-out validation of this epoch's weights (trajkit.models.rollout_val): in one process, or on rank 0
+    of `group` and broadcast, so every rank keeps the same epoch and stops at the same one."""
+    def compute() -> dict[str, Any]:
+        return rollout_val.rollout_validation(model, windows, cfg.batch_size, cfg.rollout_samples, cfg.seed)
+
+    if group is None:
+        return compute()
+    n = len(rollout_val.FIELDS) + 1
+    return rollout_val.from_vector(distributed.rank0_floats(group, lambda: rollout_val.as_vector(compute()), n))
 
 
 def read_log(out_dir: str | Path) -> list[dict[str, Any]]:
