@@ -204,8 +204,10 @@ def test_learning_curves_command(tmp_path):
     r = CliRunner().invoke(main, ["curves", str(cache), "--out", str(tmp_path / "c.png")])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "| red-o12p8 | 3 | 2 | 2.000 | 2.500 | validation stopped improving |" in r.output
-    assert "| slstm-o12p8 | 3 | 3 | 1.000 | 1.000 | not yet: best at the last epoch |" in r.output
+    # logs from before roll-out validation: kept by the validation loss, no roll-out figures
+    assert "| red-o12p8 | 3 | val_loss | 2 | 2.000 | 2.500 | 2.000 | – / – | validation stopped improving |" in r.output
+    assert "| slstm-o12p8 | 3 | val_loss | 3 | 1.000 | 1.000 | 1.000 | – / – | not yet: best at the last epoch |" \
+        in r.output
     (cache / "red-o12p8-0123456789abcdef" / "train_log.jsonl").write_text('{"epoch": 1}\n')
     r = CliRunner().invoke(main, ["curves", str(cache), "--out", str(tmp_path / "d.png")])
     assert r.exit_code == 2 and "train_log.jsonl:1: not a training-log line" in r.output

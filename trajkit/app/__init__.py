@@ -62,6 +62,11 @@ def _train_named(group: Group | None, name: str, data: str | Path, obs_len: int,
                                else load_windows(data, spec))
         if len(splits.train) == 0:
             raise TrajkitError(f"{data}: no training windows outside the test fold for {obs_len}+{pred_len} steps")
+        if len(splits.val) == 0:  # the checkpoint is kept, and early stopping decided, on validation windows
+            raise TrajkitError(f"no validation windows: {data} has none for {obs_len}+{pred_len} steps (the "
+                               "validation split is the last part of each scene's non-test frames, or the fold "
+                               "before the test fold), so no epoch can be chosen; use longer scenes or a shorter "
+                               "horizon")
         return splits
 
     splits = ddp_group.everywhere(group, windows)
@@ -74,15 +79,31 @@ def _train_named(group: Group | None, name: str, data: str | Path, obs_len: int,
     ddp_group.on_rank0(group, lambda: model.save(out))
     if not rank0:
         return ""
-    best = min((h for h in history if "val_loss" in h), key=lambda h: h["val_loss"], default=None)
     lines = [f"{name}: {len(splits.train)} train / {len(splits.val)} val / {len(splits.test)} test windows "
              f"({obs_len}+{pred_len} steps); fitted in {fit_s:.1f} s"]
-    if best is not None:
-        wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
-        lines.append(f"best epoch {best['epoch']} of {len(history)}: val loss {best['val_loss']:.4f}; "
-                     f"{sum(wps) / max(len(wps), 1):.0f} training windows/s")
+    kept = [h for h in history if h.get("best")]
+    if kept:  # (models without a training loop, such as CTRV, have no epochs)
+        lines.append(_kept_line(kept[-1], history))
     lines.append(f"saved to {out}")
     return "\n".join(lines)
+
+
+def _kept_line(best: dict[str, Any], history: list[dict[str, Any]]) -> str:
+    """What `trajkit train` says of the epoch it kept: by which metric, its validation figures, the speed and what
+    the roll-out validation cost beside the training passes."""
+    select = best.get("select", "val_loss")
+    line = (f"kept epoch {best['epoch']} of {len(history)} by {select} {best[select]:.4f}: val loss "
+            f"{best['val_loss']:.4f}")
+    if best.get("rollout_fde") is not None:
+        line += (f", roll-out ADE/FDE {best['rollout_ade']:.3f}/{best['rollout_fde']:.3f} m, NLL "
+                 f"{best['rollout_nll']:.3f} ({best['rollout_windows']} validation windows)")
+    wps = [h["windows_per_s"] for h in history if h.get("windows_per_s")]
+    line += f"; {sum(wps) / max(len(wps), 1):.0f} training windows/s"
+    train_s = sum(h.get("train_s") or 0.0 for h in history)
+    roll_s = sum(h.get("rollout_s") or 0.0 for h in history)
+    if train_s > 0 and roll_s > 0:
+        line += f"; roll-out validation {roll_s:.1f} s ({100 * roll_s / train_s:.0f}% of the training passes)"
+    return line
 
 
 def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test", k: int = 20,

@@ -7,6 +7,10 @@ import click
 from trajkit.cli.base import main
 from trajkit.core.errors import TrajkitError
 
+SELECT_CHOICES = ("val_loss", "rollout_ade", "rollout_fde", "rollout_nll")
+"""The choices of `train --select` (trajkit.models.rollout_val.SELECT_CHOICES; not imported here: it needs torch,
+and every command would then pay for importing it; tests/test_rollout_val.py holds the two equal)."""
+
 
 @main.command("train")
 @click.option("--model", "model_name", required=True, help="Registered model name (see `trajkit models`).")
@@ -19,6 +23,11 @@ from trajkit.core.errors import TrajkitError
 @click.option("--epochs", type=int, default=None, help="Override [train] epochs.")
 @click.option("--batch-size", type=int, default=None, help="Override [train] batch_size.")
 @click.option("--max-train-windows", type=int, default=None, help="Train on at most this many windows (seeded).")
+@click.option("--max-val-windows", type=click.IntRange(min=1), default=None,
+              help="Override [train] max_val_windows: validate on at most this many windows (seeded).")
+@click.option("--select", type=click.Choice(list(SELECT_CHOICES)), default=None,
+              help="Override [train] select: the validation metric that keeps the checkpoint (val_loss: "
+                   "teacher-forced; rollout_*: the mean-feedback roll-out, as `trajkit evaluate` scores it).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
@@ -34,13 +43,15 @@ from trajkit.core.errors import TrajkitError
 @click.option("--buffer-rows", type=click.IntRange(min=1), default=None,
               help="With --lazy: rows of scenes held at once (default 2,000,000, about 80 MB).")
 def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str, config_path: str | None,
-              epochs: int | None, batch_size: int | None, max_train_windows: int | None, seed: int, device: str,
-              workers: int | None, resume: bool, ddp: bool, lazy: bool, buffer_rows: int | None) -> None:
+              epochs: int | None, batch_size: int | None, max_train_windows: int | None,
+              max_val_windows: int | None, select: str | None, seed: int, device: str, workers: int | None,
+              resume: bool, ddp: bool, lazy: bool, buffer_rows: int | None) -> None:
     """Train a zoo model on the non-test folds of a table folder and save it to --out."""
     from trajkit.app import train_named
 
     summary = train_named(model_name, data, obs_len, pred_len, out, config_path=config_path, epochs=epochs,
-                          batch_size=batch_size, max_train_windows=max_train_windows, seed=seed, device=device,
+                          batch_size=batch_size, max_train_windows=max_train_windows,
+                          max_val_windows=max_val_windows, select=select, seed=seed, device=device,
                           resume=resume, ddp=ddp, lazy=lazy, buffer_rows=buffer_rows, workers=workers)
     if summary:  # (empty on the ranks of a --ddp run other than 0)
         click.echo(summary)
