@@ -128,8 +128,9 @@ def merged_markdown(reports: list[dict[str, Any]], groups: tuple[str, ...] = SUM
         header = ["Model", *(f"{ds} {h}" for ds, h in cols)]
         parts.append(f"ADE / FDE (m), targets: {g}\n\n"
                      + markdown.table(header, rows, align=["---"] + ["---:"] * len(cols), fmt=str))
-    lines = ["Runs (each cell comes from one; ADE / FDE is the mean of k roll-outs feeding back draws when k > 0, "
-             "the mean-feedback roll-out when k = 0):"]
+    lines = ["Runs (each cell comes from one; ADE / FDE is a generative model's mean of k roll-outs feeding back "
+             "draws when k > 0, the mean-feedback roll-out when k = 0; in reports since issue 22 a deterministic "
+             "model's (CTRV, RED; each result's `generative`) one prediction either way: docs/metrics.md):"]
     for rep in reports:
         dep = rep.get("paper_departures")
         budget = [f"{rep[k]} {k.replace('_', ' ')}" for k in ("epochs", "max_train_windows") if rep.get(k) is not None]
