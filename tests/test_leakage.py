@@ -64,7 +64,7 @@ def test_prediction_ignores_the_future(name, splits):
         assert torch.equal(model.sample(batch, 4, robot_future=plan, seed=5), model.sample(batch, 4, seed=5))
     assert {n for n in registry.names() if registry.get(n).reads_robot_plan} == {"rrnn_vel", "rrnn_pos", "rrnn_pos_res",
                                                                                "rrnn_vel_allsteps", "rrnn_vel_r4",
-                                                                               "rrnn_vel_r4_e64"}
+                                                                               "rrnn_vel_r4_e64", "rrnn_vel_es"}
 
 
 def test_window_contents_do_not_depend_on_the_future():

@@ -129,7 +129,7 @@ def test_branches_follow_the_robot_presence():
 
 
 ABSOLUTE = {"rrnn_pos", "rrnn_pos_res", "rrnn_vel", "rrnn_vel_allsteps", "rrnn_vel_norobot", "rrnn_vel_r4",
-            "rrnn_vel_r4_e64", "slstm", "slstm_disp"}
+            "rrnn_vel_r4_e64", "rrnn_vel_es", "slstm", "slstm_disp"}
 """Models whose inputs include absolute (standardised) positions: ResponseRNN's node input is the position itself (the
 paper, section 3), Social-LSTM's embedding too. Their cards say so; every other model must be translation
 equivariant."""

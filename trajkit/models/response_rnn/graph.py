@@ -147,6 +147,10 @@ def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.
     return inc
 
 
+EdgeUnits = tuple[torch.Tensor, torch.Tensor] | None
+"""Multipliers [2] of the standardised agent-agent and agent-robot edge inputs, or None (the table's units)."""
+
+
 # --- glue between Batch objects and the network --------------------------------------------------------------
 
 
@@ -180,7 +184,8 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
                  robot_next_mask: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
                  radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
                  vscale: torch.Tensor | None = None, plan_from: int = 0, radius_robot: bool = True,
-                 robot_roll_m: torch.Tensor | None = None, robot_roll_mask: torch.Tensor | None = None) -> GraphInputs:
+                 robot_roll_m: torch.Tensor | None = None, robot_roll_mask: torch.Tensor | None = None,
+                 edge_units: EdgeUnits = None) -> GraphInputs:
     """Slot tensors for T0 given steps: agent positions pos_m [B, N, T0, 2] (metres) with mask [B, N, T0], and the
     robot's next planned position robot_next_m [B, T0, 2] (R^{t+1} for step t) with robot_next_mask [B, T0].
     vscale [2]: the velocity unit (per-step displacement scale) in standardised units; default 1.
@@ -189,7 +194,8 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     radius_robot: the radius limits the edges to the robot too (False: an agent always has its edge to the robot).
     robot_roll_m [B, R, 2] / robot_roll_mask [B, R]: the robot's planned positions fed at R roll-out steps (R^{t+1})
     and whether it is present there; they give `roll_act` (see `roll_activity`), and the graph holds the edges to a
-    robot present only during the roll-out."""
+    robot present only during the roll-out. edge_units: multipliers [2] of the agent-agent and agent-robot edge
+    inputs (None: the standardised offsets as they are, the paper's)."""
     b, n, t0, _ = pos_m.shape
     m = n + 1
     if zero_robot:  # the ablation: no edge to the robot at all, so neither its plan nor its presence is seen
@@ -231,6 +237,9 @@ def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tenso
     in_keep = (keep | disp_ok).to(pos.dtype)
     vscale = torch.ones(2, dtype=pos.dtype, device=pos.device) if vscale is None else vscale.to(pos)
     in_scale = torch.where(plan.spatial[:, None], torch.ones_like(vscale), 1.0 / vscale)
+    if edge_units is not None:
+        in_scale = torch.where(plan.to_robot[:, None], edge_units[1].to(pos),
+                               torch.where(plan.spatial[:, None], edge_units[0].to(pos), in_scale))
     roll_act = None if roll_near is None else roll_activity(plan, act[-1], roll_near)
     return GraphInputs(plan=plan, pos=pos, act=act, in_keep=in_keep, in_scale=in_scale, vscale=vscale,
                        roll_act=roll_act)
@@ -261,7 +270,7 @@ def roll_activity(plan: GraphPlan, last_act: torch.Tensor, roll_near: torch.Tens
 def batch_graph(batch: Batch, lookup: torch.Tensor, n_types: int, mean: torch.Tensor, std: torch.Tensor,
                 steps: int, radius: float | None = None, zero_robot: bool = False, impl: str = "grouped",
                 vscale: torch.Tensor | None = None, first: int = 0, plan_from: int = 0, radius_robot: bool = True,
-                roll_steps: int = 0) -> GraphInputs:
+                roll_steps: int = 0, edge_units: EdgeUnits = None) -> GraphInputs:
     """Graph inputs for the steps `first` .. `steps` - 1 of a batch (the robot's node at step t holds R^{t+1}), and
     the robot's presence at `roll_steps` roll-out steps after them (R^{steps+1} ..); `plan_from` (counted from
     `first`) and `radius_robot` as in `graph_inputs`."""
@@ -271,7 +280,7 @@ def batch_graph(batch: Batch, lookup: torch.Tensor, n_types: int, mean: torch.Te
                         batch.robot_mask[:, first + 1 : steps + 1], n_types, mean, std, radius, zero_robot, impl,
                         vscale, plan_from, radius_robot,
                         batch.robot_pos[:, roll] if roll_steps else None,
-                        batch.robot_mask[:, roll] if roll_steps else None)
+                        batch.robot_mask[:, roll] if roll_steps else None, edge_units)
 
 
 def node_index(plan: GraphPlan) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

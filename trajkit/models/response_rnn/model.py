@@ -10,11 +10,18 @@ import torch
 
 from trajkit.core.errors import TrajkitError
 from trajkit.models import registry
-from trajkit.models.base import TorchTrajectoryModel, check_loss_steps, chunked_samples
+from trajkit.models.base import TorchTrajectoryModel, check_choice, check_loss_steps, chunked_samples
 from trajkit.models.gaussian import bivariate_nll, cumulative_gaussian, default_params, draw, params_from_raw
 from trajkit.models.kernels import fused
-from trajkit.models.motion import displacement_scale
-from trajkit.models.response_rnn.graph import GraphInputs, GraphPlan, batch_graph, node_index, type_lookup
+from trajkit.models.motion import displacement_scale, edge_offset_scale
+from trajkit.models.response_rnn.graph import (
+    EdgeUnits,
+    GraphInputs,
+    GraphPlan,
+    batch_graph,
+    node_index,
+    type_lookup,
+)
 from trajkit.models.response_rnn.net import ResponseRNNNet
 from trajkit.table.batch import (
     Batch,
@@ -78,12 +85,12 @@ def shared_start(net: ResponseRNNNet, batch: Batch, k: int, gi_k: GraphInputs, *
 
 def branch_state(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
                  radius: float | None = None, zero_robot: bool = False, vscale: torch.Tensor | None = None,
-                 radius_robot: bool = True) -> tuple[GraphPlan, list[torch.Tensor]]:
+                 radius_robot: bool = True, edge_units: EdgeUnits = None) -> tuple[GraphPlan, list[torch.Tensor]]:
     """The graph of `batch`'s observed steps but the last, and the states [h_e, c_e, h_n, c_n] after them: what
     every candidate robot path shares. The robot's input at step t is its next position R^{t+1}, so at the last
     observed step it is already the path's first position: the copies branch there (`rollout(resume=...)`)."""
     gi = batch_graph(batch, lookup, net.n_types, mean, std, batch.obs_len - 1, radius, zero_robot, net.impl, vscale,
-                     radius_robot=radius_robot)
+                     radius_robot=radius_robot, edge_units=edge_units)
     gi.run(net, outputs_from=batch.obs_len - 1, keep_state=True)
     return gi.plan, net.last_state[0]
 
@@ -91,8 +98,8 @@ def branch_state(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: 
 def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
             radius: float | None = None, zero_robot: bool = False, vscale: torch.Tensor | None = None,
             sample: bool = False, generator: torch.Generator | None = None, shared: tuple[Batch, int] | None = None,
-            resume: tuple[GraphPlan, list[torch.Tensor]] | None = None, radius_robot: bool = True
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+            resume: tuple[GraphPlan, list[torch.Tensor]] | None = None, radius_robot: bool = True,
+            edge_units: EdgeUnits = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Predict batch.pred_len steps from the observed steps and the robot's plan: (Prediction params [B, N, P, 5]
     in metres, and the fed-back trajectory [B, N, P, 2] in metres: the means, or one draw when `sample`).
     vscale [2]: the velocity unit in standardised units (RRNN-Vel outputs are in it).
@@ -106,15 +113,16 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     run_kw: dict[str, Any] = {"outputs_from": obs - 1}
     if resume is not None:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
-                         first=obs - 2, plan_from=1, radius_robot=radius_robot, roll_steps=pred - 1)
+                         first=obs - 2, plan_from=1, radius_robot=radius_robot, roll_steps=pred - 1,
+                         edge_units=edge_units)
         run_kw = {"outputs_from": 1, "resume": (1, _mapped(resume[1], _row_maps(resume[0], gi.plan)))}
     else:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
-                         radius_robot=radius_robot, roll_steps=pred - 1)
+                         radius_robot=radius_robot, roll_steps=pred - 1, edge_units=edge_units)
     if shared is not None:  # batch = repeat_batch(shared[0], shared[1]): run the observed steps once
         run_kw["start"] = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std,
                                        radius=radius, zero_robot=zero_robot, vscale=vscale,
-                                       radius_robot=radius_robot)
+                                       radius_robot=radius_robot, edge_units=edge_units)
     vscale = gi.vscale
     robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
     raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, sample=sample, generator=generator, **run_kw)
@@ -151,7 +159,8 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
 def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch.Tensor,
                         std: torch.Tensor, radius: float | None = None, zero_robot: bool = False,
                         vscale: torch.Tensor | None = None, slow_speed: float = 0.1, slow_weight: float = 0.2,
-                        future_only: bool = True, radius_robot: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                        future_only: bool = True, radius_robot: bool = True, edge_units: EdgeUnits = None
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
     """Training loss terms (sum, count): each step t of the window predicts step t+1 from the true positions up to t
     (teacher forcing). `future_only` (the paper, Eq. 9-10): only the predictions of the future steps
     t_obs+1 .. t_pred count; else every step of the window does.
@@ -161,7 +170,7 @@ def teacher_forced_loss(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor,
     """
     t = batch.pos.shape[2]
     gi = batch_graph(batch, lookup, net.n_types, mean, std, t - 1, radius, zero_robot, net.impl, vscale,
-                     radius_robot=radius_robot)
+                     radius_robot=radius_robot, edge_units=edge_units)
     raw, _ = gi.run(net)  # [T-1, Rn, 5]
     rows, wb, wi = node_index(gi.plan)
     p = params_from_raw(raw[:, rows])
@@ -201,6 +210,9 @@ def training_types(train: Any, max_windows: int = 20000) -> dict[str, int]:
     return {AGENT_TYPES[i]: int(c) for i, c in enumerate(counts) if c > 0}
 
 
+EDGE_SCALES = ("table", "fitted")
+"""Units of ResponseRNN's spatial-edge inputs (`[model] edge_scale`)."""
+
 PRECISIONS = ("float32", "bfloat16")
 """Inference precisions of ResponseRNN (`set_precision`)."""
 
@@ -229,6 +241,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         "loss_steps": "future",  # "future" (the paper): the loss spans t_obs+1 .. t_pred; "all": every step
         "slow_speed": 0.1,  # RRNN-Vel loss weighting: agents slower than this (m/s) ...
         "slow_weight": 0.2,  # ... weigh this much
+        "edge_scale": "table",  # spatial-edge inputs in "table" units (the paper: standardised positions) or
+        #   "fitted": agent-agent and agent-robot offsets each divided by their near-field RMS (rrnn_vel_es)
     }
     legacy_config: ClassVar[dict[str, Any]] = {"loss_steps": "all"}  # saved before issue 12
 
@@ -261,6 +275,8 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         self.extra["fallback_type"] = max(seen, key=lambda t: (seen[t], -types.index(t)))
         self.extra["type_counts"] = counts
         self.extra["motion_std"] = displacement_scale(train)
+        if self.config["edge_scale"] == "fitted":
+            self.extra["edge_std"], self.extra["robot_edge_std"] = edge_offset_scale(train)
         self.net = self.build()
         self.net.to(self.device)
 
@@ -278,7 +294,20 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         motion = torch.tensor(self.extra.get("motion_std", self.stats["std"]), dtype=torch.float32, device=self.device)
         return {"lookup": self._lookup, "mean": self.mean_t, "std": self.std_t, "radius": self._radius,
                 "vscale": motion / self.std_t, "radius_robot": bool(self.config["radius_robot"]),
-                "zero_robot": bool(self.config["zero_robot"])}
+                "zero_robot": bool(self.config["zero_robot"]), "edge_units": self._edge_units()}
+
+    def _edge_units(self) -> EdgeUnits:
+        """(agent-agent, agent-robot) multipliers [2] of the standardised spatial-edge inputs, or None for the table's
+        units: std / RMS offset, so that an input is an offset in units of its own RMS (edge_scale = "fitted")."""
+        scale = check_choice(self.name, self.config, "edge_scale", EDGE_SCALES)
+        if scale == "table":
+            return None
+        if "edge_std" not in self.extra:
+            raise TrajkitError(f"model {self.name!r}: edge_scale = \"fitted\" needs the offsets' RMS fitted on "
+                               "training windows (extra edge_std), which this model lacks")
+        def unit(key: str) -> torch.Tensor:
+            return self.std_t / torch.tensor(self.extra[key], dtype=torch.float32, device=self.device)
+        return unit("edge_std"), unit("robot_edge_std")
 
     def loss_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         """Teacher-forced NLL of the future steps (or, with loss_steps = "all", of every step; see
@@ -391,6 +420,20 @@ class RRNNVelNoRobot(RRNNVel):
 
     fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
         "zero_robot": (True, "the ablation without the robot", "rrnn_vel for the model with it")}
+
+
+@registry.register("rrnn_vel_es")
+class RRNNVelEdgeScaled(RRNNVel):
+    """Variant: RRNN-Vel whose spatial-edge inputs are offsets in units of their own RMS (edge_scale = "fitted":
+    agent-agent and agent-robot edges each, under 5 m; zoo/rrnn_vel_es.toml), not in the table's position units, in
+    which a metre of robot plan is a few hundredths of an input unit (issue 22, item 3). Not the paper's."""
+
+    display_name = "RRNN-Vel (edge inputs in their own units)"
+    default_config: ClassVar[dict[str, Any]] = {**RRNNVel.default_config, "edge_scale": "fitted"}
+
+    fixed_config: ClassVar[dict[str, tuple[Any, str, str]]] = {
+        "edge_scale": ("fitted", "the variant with edge inputs in their own units",
+                       "rrnn_vel for the paper's standardised positions")}
 
 
 @registry.register("rrnn_vel_r4")
