@@ -36,7 +36,10 @@ from trajkit.sim.counterfactual import (
     herd_start,
     scenario_config,
     truth_tracks,
+    world_tracks,
 )
+from trajkit.sim.planted import PlantedConfig, PlantedWorld, planted_config, planted_start
+from trajkit.sim.routes import check_routes
 from trajkit.sim.scenes import make_batch
 from trajkit.sim.world import HerdConfig
 from trajkit.table.batch import TYPE_INDEX, Batch
@@ -57,12 +60,15 @@ HELD_OUT_SEED = 10_000
 
 @dataclass(frozen=True)
 class CfScenario:
-    """A named world for counterfactual starts: herd settings, or the analytic world (`gain`)."""
+    """A named world for counterfactual starts: herd settings (its robot on `routes`), the planted world
+    (trajkit.sim.planted), or the analytic world (`gain`)."""
 
     name: str
     about: str
     herd: HerdConfig | None = None
     gain: float = 0.0
+    planted: PlantedConfig | None = None
+    routes: str = "waypoints"
 
 
 SCENARIOS: dict[str, CfScenario] = {
@@ -71,7 +77,11 @@ SCENARIOS: dict[str, CfScenario] = {
                                                                                               duration_s=120.0)),
     "herd-none": CfScenario("herd-none", "40 cows that ignore the robot: the truth does not change with the path",
                             HerdConfig(n_cows=40, duration_s=120.0, response="none")),
+    "herd-manoeuvres": CfScenario("herd-manoeuvres", "40 cows, the default response model, the robot on random "
+                                  "manoeuvres", HerdConfig(n_cows=40, duration_s=120.0), routes="manoeuvres"),
     "analytic": CfScenario("analytic", "5 agents moving by 0.5 x the robot's displacement (closed form)", gain=0.5),
+    "planted": CfScenario("planted", "4 agents pushed away from the robot's next position within 3 m at 1 m/s "
+                          "per metre inside, the robot on random manoeuvres", planted=PlantedConfig()),
 }
 
 
@@ -86,7 +96,9 @@ def make_start(sc: CfScenario, m: int, obs_len: int, pred_len: int) -> Start:
     """Held-out start m of the scenario (seed HELD_OUT_SEED + m)."""
     seed = HELD_OUT_SEED + m
     if sc.herd is not None:
-        return herd_start(scenario_config(sc.herd, seed), obs_len, pred_len)
+        return herd_start(scenario_config(sc.herd, seed), obs_len, pred_len, routes=sc.routes)
+    if sc.planted is not None:
+        return planted_start(planted_config(sc.planted, seed), obs_len, pred_len)
     rng = np.random.default_rng(seed)
     heading = rng.uniform(-math.pi, math.pi)
     vel = 1.0 * np.array([math.cos(heading), math.sin(heading)])
@@ -153,8 +165,8 @@ def evaluate_starts(models: dict[str, TrajectoryModel], sc: CfScenario, n_paths:
         except TrajkitError as e:  # this seed's robot never came close: record it, go on
             meta.append({"seed": HELD_OUT_SEED + m, "skipped": str(e)})
             continue
-        agents = (observed_agents(start.animals, start.robot) if sc.herd is not None
-                  else np.arange(len(start.animals)))
+        agents = (np.arange(len(start.animals)) if sc.herd is None and sc.planted is None
+                  else observed_agents(start.animals, start.robot))
         batch = start_batch(start, agents, obs_len, pred_len) if len(agents) else None
         keep = np.flatnonzero(batch.target[0].numpy()) if batch is not None else np.zeros(0, int)
         if not len(keep):
@@ -270,30 +282,61 @@ def disturbance_figure(scores: dict[str, list[StartScore]], sc: CfScenario, pred
     return fig
 
 
-def write_truth_table(out: str | Path, n_cows: int, seeds: int, duration_s: float, first_seed: int = 0,
-                      response: str | None = None) -> Path:
-    """`trajkit simulate herd-truth`: the simulator's ground truth of `seeds` worlds (seeds first_seed.., each a
-    scene with its own random robot route) as one canonical table, OUT/herd_truth.parquet (folds by time within
-    each scene), the training data of the models `eval-response` judges."""
+def check_training_seeds(seeds: int, first_seed: int) -> None:
+    """Refuse a seed range a truth table cannot have: none, negative, or reaching the held-out starts' seeds."""
     if seeds < 1:
         raise TrajkitError(f"--seeds must be at least 1, got {seeds}")
     if first_seed < 0:
         raise TrajkitError(f"--first-seed must be >= 0, got {first_seed}")
     if first_seed + seeds > HELD_OUT_SEED:
         raise TrajkitError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out starts' seeds)")
+
+
+def publish_truth(out: Path, frames: list[pd.DataFrame], meta: dict[str, Any], name: str) -> Path:
+    """The tracks `frames` through the shared table stages (folds by time within each scene), published as
+    OUT/`name` with `meta` in the table's metadata."""
+    table = build_table(pd.concat(frames, ignore_index=True), StageSettings(), {**meta,
+                                                                               "sense_radius_m": SENSE_RADIUS_M})
+
+    def build(stage: Path) -> None:
+        write_table(table, stage / name)
+
+    publish_files(out, [Path(name)], build)
+    return out / name
+
+
+def write_truth_table(out: str | Path, n_cows: int, seeds: int, duration_s: float, first_seed: int = 0,
+                      response: str | None = None, routes: str = "waypoints") -> Path:
+    """`trajkit simulate herd-truth`: the simulator's ground truth of `seeds` worlds (seeds first_seed.., each a
+    scene with its own random robot route: a waypoint loop or, `routes` = "manoeuvres", random stops, turns and
+    speed changes) as one canonical table, OUT/herd_truth.parquet (folds by time within each scene), the training
+    data of the models `eval-response` judges."""
+    check_training_seeds(seeds, first_seed)
+    check_routes(routes)
     out = check_writable(out)
     base = HerdConfig(n_cows=n_cows, duration_s=duration_s)
     if response is not None:
         base = replace(base, response=response)
-    frames = [truth_tracks(scenario_config(base, s)) for s in progress(range(first_seed, first_seed + seeds),
-                                                                         desc="simulate herd truth")]
-    table = build_table(pd.concat(frames, ignore_index=True), StageSettings(),
-                        {"source": "trajkit simulate herd-truth", "cows": n_cows, "seeds": seeds,
-                         "first_seed": first_seed, "duration_s": duration_s, "response": base.response,
-                         "sense_radius_m": SENSE_RADIUS_M})
+    frames = [truth_tracks(scenario_config(base, s), routes=routes)
+              for s in progress(range(first_seed, first_seed + seeds), desc="simulate herd truth")]
+    meta = {"source": "trajkit simulate herd-truth", "cows": n_cows, "seeds": seeds, "first_seed": first_seed,
+            "duration_s": duration_s, "response": base.response}
+    if routes != "waypoints":  # the waypoint tables' metadata stay as they were
+        meta["routes"] = routes
+    return publish_truth(out, frames, meta, "herd_truth.parquet")
 
-    def build(stage: Path) -> None:
-        write_table(table, stage / "herd_truth.parquet")
 
-    publish_files(out, [Path("herd_truth.parquet")], build)
-    return out / "herd_truth.parquet"
+def write_planted_table(out: str | Path, seeds: int, duration_s: float, first_seed: int = 0,
+                        base: PlantedConfig | None = None) -> Path:
+    """`trajkit simulate planted-truth`: the ground truth of `seeds` planted worlds (trajkit.sim.planted; seeds
+    first_seed.., each a scene) as one canonical table, OUT/planted_truth.parquet: the training data of the models
+    `eval-response --scenario planted` judges."""
+    check_training_seeds(seeds, first_seed)
+    base = replace(base or SCENARIOS["planted"].planted or PlantedConfig(), duration_s=duration_s)
+    base.check()
+    out = check_writable(out)
+    frames = [world_tracks(PlantedWorld(planted_config(base, s)), duration_s, "planted_truth", f"seed{s}")
+              for s in progress(range(first_seed, first_seed + seeds), desc="simulate planted truth")]
+    meta = {"source": "trajkit simulate planted-truth", "agents": base.n_agents, "seeds": seeds,
+            "first_seed": first_seed, "duration_s": duration_s, "radius_m": base.radius_m, "gain": base.gain}
+    return publish_truth(out, frames, meta, "planted_truth.parquet")

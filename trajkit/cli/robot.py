@@ -65,12 +65,30 @@ def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_r
 @click.option("--first-seed", default=0, show_default=True, help="Seed of the first world (< 10000).")
 @click.option("--duration", default=120.0, show_default=True, help="Seconds per world.")
 @click.option("--response", default=None, help="Response model (default: the simulator's).")
-def herd_truth_cmd(out: str, cows: int, seeds: int, first_seed: int, duration: float, response: str | None) -> None:
+@click.option("--routes", default="waypoints", show_default=True,
+              help="The robot's route: waypoints (a random loop of 12 points) or manoeuvres (stops, turns and speed "
+                   "changes at random times, trajkit.sim.routes).")
+def herd_truth_cmd(out: str, cows: int, seeds: int, first_seed: int, duration: float, response: str | None,
+                   routes: str) -> None:
     """The simulator's ground truth as a canonical table, without sensors: every cow within 10 m of the robot, the
     robot on a random route per world; the training data of models that `trajkit eval-response` judges."""
     from trajkit.app.response_eval import write_truth_table
 
-    click.echo(f"wrote {write_truth_table(out, cows, seeds, duration, first_seed, response)}")
+    click.echo(f"wrote {write_truth_table(out, cows, seeds, duration, first_seed, response, routes)}")
+
+
+@simulate.command("planted-truth")
+@click.option("--out", required=True, type=click.Path(path_type=str), help="Table folder (planted_truth.parquet).")
+@click.option("--seeds", default=20, show_default=True, help="Worlds (scenes), seeds FIRST-SEED.. each.")
+@click.option("--first-seed", default=0, show_default=True, help="Seed of the first world (< 10000).")
+@click.option("--duration", default=120.0, show_default=True, help="Seconds per world.")
+def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) -> None:
+    """The planted world's ground truth as a canonical table (trajkit.sim.planted: agents pushed away from the
+    robot's next position, the robot on random manoeuvres): the training data of `eval-response --scenario
+    planted`."""
+    from trajkit.app.response_eval import write_planted_table
+
+    click.echo(f"wrote {write_planted_table(out, seeds, duration, first_seed)}")
 
 
 @main.command("eval-response")
@@ -78,7 +96,8 @@ def herd_truth_cmd(out: str, cows: int, seeds: int, first_seed: int, duration: f
 @click.option("--model-dir", "model_dirs", required=True, multiple=True, type=click.Path(path_type=str),
               help="Folder of a trained model; repeat to compare models (one horizon for all).")
 @click.option("--scenario", "scenario_name", default="herd", show_default=True,
-              help="herd, herd-small, herd-none or analytic (trajkit.app.response_eval.SCENARIOS).")
+              help="herd, herd-small, herd-none, herd-manoeuvres, analytic or planted "
+                   "(trajkit.app.response_eval.SCENARIOS).")
 @click.option("--paths", "n_paths", default=10, show_default=True, help="Robot paths per start (>= 3).")
 @click.option("--starts", "n_starts", default=20, show_default=True, help="Held-out start states.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for report.md and report.json.")

@@ -46,6 +46,16 @@ def flight_zone_response(cow_xy: np.ndarray, robot_xy: np.ndarray, robot_vel: np
     return u * (1.6 * closeness * _urgency(u, robot_vel))[:, None]
 
 
+def linear_push(xy: np.ndarray, robot_xy: np.ndarray, radius_m: float, gain: float) -> np.ndarray:
+    """The planted response (trajkit.sim.planted): every agent within `radius_m` of the robot is pushed straight away
+    from it at gain * (radius_m - d) m/s (d its distance; `gain` in 1/s), and not at all beyond, a closed form a
+    model can learn from the relative position alone. An agent exactly on the robot is pushed along +x."""
+    rel = np.asarray(xy, np.float64) - np.asarray(robot_xy, np.float64)
+    d = np.linalg.norm(rel, axis=1)
+    away = np.where(d[:, None] > 1e-9, rel / np.maximum(d, 1e-9)[:, None], np.array([1.0, 0.0]))
+    return away * (gain * np.clip(radius_m - d, 0.0, None))[:, None]
+
+
 def no_response(cow_xy: np.ndarray, robot_xy: np.ndarray, robot_vel: np.ndarray, zone_m: float) -> np.ndarray:
     """Cows ignore the robot (a baseline to compare responses against)."""
     return np.zeros_like(cow_xy)

@@ -4,8 +4,10 @@ A real herd cannot be replayed; the simulator can. `find_start` runs a world (`t
 its robot on its own waypoints until the robot comes close to the herd, recording the last `obs_len` grid steps of
 every animal and of the robot (the history a model observes). `branch` then copies that world once per candidate
 robot path (`copy.deepcopy`: the herd, its random stream and all) and drives the robot along each path, so the
-futures differ only by the path: the same grazing noise, the same animals, the same state. `truth_tracks` records a
-world's ground truth as tracks for the shared table stages, the training data of models judged this way.
+futures differ only by the path: the same grazing noise, the same animals, the same state. `world_tracks` records a
+world's ground truth as tracks for the shared table stages, the training data of models judged this way
+(`truth_tracks` for the herd, its robot on the waypoint loop or on random manoeuvres, trajkit.sim.routes; the
+planted world of trajkit.sim.planted is another ReplayWorld).
 
 The herd is stepped at `SUBSTEPS` times the 15 Hz grid rate (60 Hz; the bag recorder steps at its odometry rate,
 50 Hz, which does not divide into the grid); between grid points a candidate path is followed piecewise linearly at
@@ -27,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from trajkit.core.errors import TrajkitError
+from trajkit.sim.routes import ManoeuvreRobot, ManoeuvreSettings, check_routes
 from trajkit.sim.world import HerdConfig, World, make_world
 from trajkit.table.schema import GRID_HZ
 
@@ -200,10 +203,12 @@ HERD_WARMUP_S = 10.0
 seconds to be a herd that grazes, walks and follows (the truth tables span 120 s from rest)."""
 
 
-def herd_start(cfg: HerdConfig, obs_len: int, pred_len: int, near_m: float | None = None) -> Start:
-    """`find_start` on the herd world of `cfg` (seeded): t0 is the first step, HERD_WARMUP_S in, with the robot
-    inside a cow's own flight zone (so the paths differ in the response they cause), or within `near_m` of one."""
-    world = HerdReplay(make_world(cfg))
+def herd_start(cfg: HerdConfig, obs_len: int, pred_len: int, near_m: float | None = None,
+               routes: str = "waypoints") -> Start:
+    """`find_start` on the herd world of `cfg` (seeded; its robot on `routes`, `herd_world`): t0 is the first step,
+    HERD_WARMUP_S in, with the robot inside a cow's own flight zone (so the paths differ in the response they
+    cause), or within `near_m` of one."""
+    world = herd_world(cfg, routes)
     near = world.flight_zones() if near_m is None else near_m
     return find_start(world, obs_len, pred_len, cfg.seed, near, min_s=HERD_WARMUP_S, max_s=cfg.duration_s)
 
@@ -216,14 +221,14 @@ def random_waypoints(rng: np.random.Generator, n: int = 12, radius_m: float = 22
     return [(float(x), float(y)) for x, y in zip(r * np.cos(a), r * np.sin(a), strict=True)]
 
 
-def truth_tracks(cfg: HerdConfig, dataset: str = "herd_truth", scene: str | None = None,
-                 radius_m: float = SENSE_RADIUS_M) -> pd.DataFrame:
-    """The ground truth of the world of `cfg` on the 15 Hz grid as tracks (trajkit.table.stages.TRACK_COLUMNS): the
-    robot (controlled) at every step, each cow at the steps it is within `radius_m` of the robot. Simulated at
-    SUBSTEPS x 15 Hz without sensors (seconds, not the minutes of a bag)."""
-    world = HerdReplay(make_world(cfg))
-    n = int(round(cfg.duration_s * GRID_HZ))
-    cows = np.zeros((n, cfg.n_cows, 2))
+def world_tracks(world: ReplayWorld, duration_s: float, dataset: str, scene: str, radius_m: float = SENSE_RADIUS_M,
+                 agent_type: str = "cow") -> pd.DataFrame:
+    """The ground truth of `world` run on its own for `duration_s` on the 15 Hz grid as tracks
+    (trajkit.table.stages.TRACK_COLUMNS): the robot (controlled) at every step, each animal (`agent_type`) at the
+    steps it is within `radius_m` of the robot. Simulated at SUBSTEPS x 15 Hz without sensors."""
+    n = int(round(duration_s * GRID_HZ))
+    first = world.animals()
+    cows = np.zeros((n, len(first), 2))
     robot = np.zeros((n, 2))
     for k in range(n):
         if k:
@@ -231,14 +236,29 @@ def truth_tracks(cfg: HerdConfig, dataset: str = "herd_truth", scene: str | None
         cows[k], robot[k] = world.animals(), world.robot_xy()
     near = np.hypot(*(cows - robot[:, None]).transpose(2, 0, 1)) <= radius_m  # [n, N]
     kk, ii = np.nonzero(near)
-    name = scene or f"seed{cfg.seed}"
     t = np.arange(n) / GRID_HZ
-    rows = {"dataset": np.full(len(kk) + n, dataset, object), "scene": np.full(len(kk) + n, name, object),
-            "agent_id": np.r_[ii, np.full(n, cfg.n_cows)], "agent_type": np.r_[np.full(len(kk), "cow", object),
-                                                                              np.full(n, "robot", object)],
+    rows = {"dataset": np.full(len(kk) + n, dataset, object), "scene": np.full(len(kk) + n, scene, object),
+            "agent_id": np.r_[ii, np.full(n, len(first))],
+            "agent_type": np.r_[np.full(len(kk), agent_type, object), np.full(n, "robot", object)],
             "controlled": np.r_[np.zeros(len(kk), bool), np.ones(n, bool)], "t": np.r_[t[kk], t],
             "x": np.r_[cows[kk, ii, 0], robot[:, 0]], "y": np.r_[cows[kk, ii, 1], robot[:, 1]]}
     return pd.DataFrame(rows)
+
+
+def herd_world(cfg: HerdConfig, routes: str = "waypoints") -> HerdReplay:
+    """The herd world of `cfg` as a ReplayWorld, its robot on the waypoints of `cfg` or (`routes` = "manoeuvres")
+    driving random manoeuvres (trajkit.sim.routes) from a stream of the seed's own, in the herd's 22 m disc."""
+    world = make_world(cfg)
+    if check_routes(routes) == "manoeuvres":
+        world.robot = ManoeuvreRobot(np.random.default_rng([cfg.seed, 13]), ManoeuvreSettings(area_m=22.0))
+    return HerdReplay(world)
+
+
+def truth_tracks(cfg: HerdConfig, dataset: str = "herd_truth", scene: str | None = None,
+                 radius_m: float = SENSE_RADIUS_M, routes: str = "waypoints") -> pd.DataFrame:
+    """The ground truth of the herd world of `cfg` (`herd_world`, its robot on `routes`) as tracks (`world_tracks`):
+    the robot at every step, each cow at the steps it is within `radius_m` of it."""
+    return world_tracks(herd_world(cfg, routes), cfg.duration_s, dataset, scene or f"seed{cfg.seed}", radius_m)
 
 
 def scenario_config(base: HerdConfig, seed: int, varied_route: bool = True) -> HerdConfig:

@@ -26,6 +26,7 @@ from trajkit.sim.behaviour import (
 )
 from trajkit.sim.bodies import BODY_KINDS, Bodies, Primitives
 from trajkit.sim.config import HerdConfig
+from trajkit.sim.routes import ManoeuvreRobot
 
 __all__ = ["BODY_KINDS", "BODY_MAX", "BODY_MIN", "RESPONSES", "STATIC_KINDS", "T_BASE_CAMERA", "T_BASE_LIDAR",
            "T_CAMERA_OPTICAL", "Bodies", "Herd", "HerdConfig", "HerdResponse", "PointOfBalanceResponse", "Primitives",
@@ -145,7 +146,7 @@ class World:
     statics: list[WorldObject]
     obstacles: np.ndarray
     herd: Herd
-    robot: Robot
+    robot: Robot | ManoeuvreRobot  # the waypoint loop, or random manoeuvres (trajkit.sim.routes)
     response: ResponseModel
     motion_rng: np.random.Generator
     sensor_rng: np.random.Generator
