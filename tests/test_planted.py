@@ -6,7 +6,6 @@ commands, and a briefly trained RRNN-Vel responds to the robot where its no-robo
 from __future__ import annotations
 
 import copy
-import json
 
 import numpy as np
 import pandas as pd
@@ -133,6 +132,26 @@ def test_oracle_ranks_the_planted_paths():
     assert row["spearman"] > 0.95 and 0.9 < row["pred_disturbance"] / row["true_disturbance"] < 1.1
 
 
-@pytest.mark.skip(reason="filled in once the tiny training is sized")
+TINY_TRAIN = {"epochs": 1, "max_train_windows": 48, "batch_size": 16, "max_val_windows": 32,
+              "max_rollout_windows": 16}
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "RRNN-Vel does not learn the planted response (docs/counterfactual.md, 'Planted response'): its predicted change "
+    "is about 2 % of the truth, so its counterfactual response error equals the no-robot ablation's. Strict: this "
+    "flags the fix when it lands."))
 def test_tiny_training_learns_the_plant_where_the_ablation_cannot(tmp_path):
-    json.dumps({})
+    """On a tiny planted table, RRNN-Vel's counterfactual response error (the error in the change each robot path
+    causes) is clearly below its no-robot ablation's, which cannot predict any change."""
+    from trajkit.app import train_named
+    from trajkit.app.response_eval import run_eval_response, write_planted_table
+
+    table = write_planted_table(tmp_path / "table", seeds=2, duration_s=40.0).parent
+    for name in ("rrnn_vel", "rrnn_vel_norobot"):
+        train_named(name, table, 4, 8, tmp_path / name, seed=0, patience=0, **TINY_TRAIN)
+    rep = run_eval_response([str(tmp_path / "rrnn_vel"), str(tmp_path / "rrnn_vel_norobot")], "planted", 5, 3,
+                            tmp_path / "eval")
+    rows = {r["model"]: r for r in rep["models"]}
+    fed, blind = rows["rrnn_vel"], rows["rrnn_vel_norobot"]
+    assert blind["pred_disturbance"] == 0.0  # the ablation cannot respond at all
+    assert fed["response_error"] < 0.7 * blind["response_error"]
