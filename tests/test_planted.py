@@ -107,6 +107,9 @@ def test_herd_truth_with_manoeuvre_routes(tmp_path):
     assert (out / "herd_truth.parquet").exists()
     r = CliRunner().invoke(main, ["simulate", "herd-truth", "--out", str(tmp_path / "u"), "--routes", "zigzag"])
     assert r.exit_code == 2 and "--routes" in r.output and "Traceback" not in r.output
+    start = make_start(SCENARIOS["herd-manoeuvres"], 0, OBS, PRED)  # eval-response's herd with manoeuvres
+    assert start.robot.shape == (OBS, 2) and not np.allclose(start.robot, make_start(SCENARIOS["herd"], 0, OBS,
+                                                                                        PRED).robot)
 
 
 def test_planted_truth_command_writes_a_seeded_table_and_refuses_held_out_seeds(tmp_path):
