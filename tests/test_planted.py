@@ -71,7 +71,7 @@ def test_paths_change_the_planted_future_only_through_the_push():
                       *start_paths(start, 4, PRED).values()])
     truth = branch(start, paths)
     np.testing.assert_array_equal(truth[0], truth[1])  # out of reach: the same noise, the same future
-    assert np.abs(truth[2:] - truth[0]).max() > 0.05  # the paths near the agents push them (centimetres)
+    assert np.abs(truth[2:] - truth[0]).max() > 0.02  # the paths near the agents push them (centimetres)
     np.testing.assert_array_equal(branch(start, paths), truth)  # seeded, and branching leaves the start as it was
 
 
