@@ -17,8 +17,8 @@ predicted step when R^{t0+1} moves 0.5 m towards and away from the nearest agent
 the plant, 0 for a model blind to the robot), the diagnosis of docs/counterfactual.md, "Planted response".
 `--tiny` is a smoke run of a few minutes (few seeds, windows and starts).
 
-Usage: PYTHONPATH=. .venv/bin/python bench/planted_response.py [--tiny] [--seeds 40] [--epochs 4]
-    [--windows 1500] [--batch-size 32] [--obs 4] [--pred 8] [--starts 30] [--paths 10] [--out out/planted]
+Usage: PYTHONPATH=. .venv/bin/python bench/planted_response.py [--tiny] [--seeds 40] [--epochs 12]
+    [--windows 3000] [--batch-size 16] [--obs 4] [--pred 8] [--starts 30] [--paths 10] [--out out/planted]
 """
 
 from __future__ import annotations
@@ -104,9 +104,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tiny", action="store_true", help="a smoke run: 4 seeds, 200 windows, 2 epochs, 5 starts")
     ap.add_argument("--seeds", type=int, default=40, help="training worlds of 120 s (seeds 0..)")
-    ap.add_argument("--epochs", type=int, default=4)
-    ap.add_argument("--windows", type=int, default=1500, help="training windows per epoch (seeded draw)")
-    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--windows", type=int, default=3000, help="training windows per epoch (seeded draw)")
+    ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the zoo's, 0.003)")
     ap.add_argument("--workers", type=int, default=1, help="data-parallel training processes (trajkit train)")
     ap.add_argument("--obs", type=int, default=4)

@@ -11,8 +11,9 @@ constant `drift_tau_s`; grazing), k = `home_rate` a weak pull back to where it b
 push (`trajkit.sim.behaviour.linear_push`): straight away from where the robot will be next, `gain` (1/s) times how
 far inside `radius` (m) it is. No response to the robot further ahead is planted: the model's input cannot see it.
 The drift's noise is drawn the same way whatever the robot does, so two robot paths from one state differ only by
-the push. The robot drives random manoeuvres (trajkit.sim.routes: stops, turns and speed changes at random times),
-so its next position cannot be predicted from its past and the response is learned from R^{t+1} itself.
+the push. The robot drives random manoeuvres (trajkit.sim.routes: stops, turns and speed changes at random times)
+with an unsteady drive on top (`ROBOT_JITTER`, about 5 cm a step), so its next position cannot be predicted from its
+past, not even between manoeuvres, and the response is learned from R^{t+1} itself.
 
 `PlantedWorld` is a ReplayWorld (trajkit.sim.counterfactual): `find_start`, `branch` and `world_tracks` replay and
 record it as they do the herd; the agents move once per grid step, at the last of its SUBSTEPS, when the robot is at
@@ -32,6 +33,12 @@ from trajkit.sim.counterfactual import SUBSTEPS, Start, find_start
 from trajkit.sim.routes import ManoeuvreRobot, ManoeuvreSettings
 from trajkit.table.schema import GRID_HZ
 
+ROBOT_JITTER = 0.2
+"""The planted robot's unsteady drive (m per square-root second; routes.ManoeuvreSettings.jitter): about 5 cm a grid
+step that its past cannot foretell. Without it the robot moves a few centimetres a step along a smooth route, the
+push at t+1 is nearly the push at t, and "the next step is the last step" explains a pushed agent's motion so well
+that the plan is worth too little likelihood to be learned in minutes (docs/counterfactual.md)."""
+
 
 @dataclass(frozen=True)
 class PlantedConfig:
@@ -49,7 +56,7 @@ class PlantedConfig:
     duration_s: float = 120.0
     seed: int = 0
     route: ManoeuvreSettings = field(default_factory=lambda: ManoeuvreSettings(
-        area_m=4.5, mean_gap_s=1.5, turn_rate=2.0, accel=4.0))
+        area_m=4.5, mean_gap_s=1.5, turn_rate=2.0, accel=4.0, jitter=ROBOT_JITTER))
 
     def check(self) -> None:
         """Refuse settings the world cannot honour."""

@@ -7,7 +7,10 @@ scenario (trajkit.sim.planted). Manoeuvres come at exponential gaps (mean `mean_
 rest, waits `stop_s`, then drives on at a new speed), a turn (a new heading up to `turn_deg` either way, turned at
 `turn_rate` rad/s) or a speed change (a new speed drawn in `speed_mps`); speeds change at `accel` m/s^2. Beyond
 `area_m` from `centre` the robot heads back towards the centre (within 45 degrees of it), so it keeps
-meeting the herd. Every draw comes from the robot's own stream, at times set by that stream alone.
+meeting the herd. With `jitter` > 0 a Brownian displacement (`jitter` m per square-root second, about 5 cm a 15 Hz
+step at 0.2) is added to the drive, as a teleoperated robot's unsteady motion: even between manoeuvres its next
+position is then not the extrapolation of its past. Every draw comes from the robot's own stream, at times set by
+that stream alone.
 """
 
 from __future__ import annotations
@@ -38,14 +41,15 @@ class ManoeuvreSettings:
     p_stop: float = 0.25
     p_turn: float = 0.45
     p_speed: float = 0.30
+    jitter: float = 0.0
 
     def check(self) -> None:
         """Refuse settings a route cannot honour."""
         lo, hi = self.speed_mps
         if not 0.0 < lo <= hi:
             raise TrajkitError(f"route speeds must satisfy 0 < min <= max, got {self.speed_mps}")
-        if min(self.area_m, self.mean_gap_s, self.turn_rate, self.accel) <= 0:
-            raise TrajkitError("route area_m, mean_gap_s, turn_rate and accel must be > 0")
+        if min(self.area_m, self.mean_gap_s, self.turn_rate, self.accel) <= 0 or self.jitter < 0:
+            raise TrajkitError("route area_m, mean_gap_s, turn_rate and accel must be > 0, jitter >= 0")
         if min(self.p_stop, self.p_turn, self.p_speed) < 0 or abs(self.p_stop + self.p_turn + self.p_speed - 1) > 1e-9:
             raise TrajkitError("route p_stop, p_turn and p_speed must be >= 0 and sum to 1")
 
@@ -111,6 +115,8 @@ class ManoeuvreRobot:
         self.speed += float(np.clip(self.target_speed - self.speed, -s.accel * dt, s.accel * dt))
         self.vel = self.speed * np.array([math.cos(self.yaw), math.sin(self.yaw)])
         self.xy = self.xy + self.vel * dt
+        if s.jitter > 0:  # the unsteady part of the drive (module docstring)
+            self.xy = self.xy + s.jitter * math.sqrt(dt) * self.rng.standard_normal(2)
 
 
 def check_routes(routes: str) -> str:
