@@ -44,6 +44,8 @@ def main() -> None:
     t0 = time.perf_counter()
     for item in a.data.split(","):
         ds, _, path = item.partition("=")
+        if not (ds and path):
+            ap.error(f"--data {item!r}: expected NAME=TABLE, e.g. citr=out/citr")
         test = split_windows(load_windows(path, WindowSpec(a.obs, a.pred))).test.limit(a.test_windows, seed=a.seed)
         base = None
         for name in a.models.split(","):

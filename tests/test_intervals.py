@@ -48,3 +48,12 @@ def test_nan_records_are_dropped_and_bad_input_refused():
         seed_scene_interval(vals, scenes[:2])
     with pytest.raises(ValueError):
         seed_scene_interval([np.full(3, np.nan)], [np.array(["a", "b", "c"])])
+
+
+def test_seeds_share_the_scene_draw():
+    """Seeds scored on the same scenes: k identical seeds give one seed's interval (the scene variance is not divided
+    by the number of seeds, as independent scene draws per seed would)."""
+    vals, scenes = _seeds(1.0, n_seeds=1)
+    one = seed_scene_interval(vals, scenes)
+    three = seed_scene_interval(vals * 3, scenes * 3)
+    assert (three.lo, three.mean, three.hi) == pytest.approx((one.lo, one.mean, one.hi))

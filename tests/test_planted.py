@@ -140,9 +140,10 @@ TINY_TRAIN = {"epochs": 1, "max_train_windows": 48, "batch_size": 16, "max_val_w
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "RRNN-Vel does not learn the planted response (docs/counterfactual.md, 'Planted response'): its predicted change "
-    "is about 2 % of the truth, so its counterfactual response error equals the no-robot ablation's. Strict: this "
-    "flags the fix when it lands."))
+    "RRNN-Vel learns the planted response with bench/planted_response.py's budget (12 x 3,000 windows, about 400 s: "
+    "rank corr 0.95, magnitude 0.93; docs/counterfactual.md) but not from this tiny table in seconds (probes of up "
+    "to 1,000 Adam steps at small sizes left its response error at the ablation's). Strict: flags the day a tiny "
+    "training learns it."))
 def test_tiny_training_learns_the_plant_where_the_ablation_cannot(tmp_path):
     """On a tiny planted table, RRNN-Vel's counterfactual response error (the error in the change each robot path
     causes) is clearly below its no-robot ablation's, which cannot predict any change."""

@@ -42,9 +42,9 @@ def _robot(b, mask=None, shift=None):
     return replace(b, robot_pos=rp, robot_mask=rm)
 
 
-def _paths(fused: bool):
+def _paths(fused: bool, **config):
     """predict and a shared-observation sample of an untrained small RRNN-Vel, with the fused roll-out or not."""
-    model = _model(RRNNVel, fused=fused)
+    model = _model(RRNNVel, fused=fused, **config)
     return model, (lambda b: model.predict(b).params, lambda b: model.sample(b, 3, seed=4))
 
 
@@ -104,20 +104,21 @@ def test_a_robot_that_leaves_is_switched_off_not_moved(paths):
         assert (left[..., 5:, :2] - fn(origin)[..., 5:, :2]).abs().max() > 1e-6
 
 
-def test_per_step_presence_fused_equals_torch():
+@pytest.mark.parametrize("config", [{}, {"radius": 2.5}], ids=["full", "radius"])
+def test_per_step_presence_fused_equals_torch(config):
     require_kernels()
     b = _batch()
     cases = [_robot(b, _mask(range(OBS, OBS + 1))), _robot(b, _mask(range(OBS + 5, OBS + PRED))),
              _robot(b, _mask(range(0, OBS + 3))), _robot(b, _mask(range(OBS + 1, OBS + PRED, 2)))]
-    (_, fast), (_, slow) = _paths(True), _paths(False)
+    (_, fast), (_, slow) = _paths(True, **config), _paths(False, **config)
     for case in cases:
         torch.testing.assert_close(fast[0](case), slow[0](case), atol=1e-5, rtol=0)
         torch.testing.assert_close(fast[1](case), slow[1](case), atol=1e-5, rtol=0)
 
 
 def test_branches_follow_the_robot_presence():
-    """predict_branches (the planner's path) gives predict's answer for paths fed with a robot present throughout,
-    and a window whose robot leaves keeps it switched off in `predict` (the plan given replaces the whole future)."""
+    """predict_branches (the planner's path) gives predict's answer, path by path, for a window whose robot is absent
+    at t_obs+1 (a given plan replaces the whole future, the robot present at every step of it)."""
     model = _model(RRNNVel)
     b = _robot(_batch(), _mask(range(OBS, OBS + 1)))
     futures = b.robot_pos[0, OBS:][None] + torch.tensor([[0.0, 0.0], [1.0, 0.0]])[:, None]
@@ -163,3 +164,20 @@ def test_translation_equivariance_or_a_card_that_says_absolute(name, splits):
     sel = batch.target
     torch.testing.assert_close(moved[..., :2][sel], base[..., :2][sel] + d, atol=1e-3, rtol=0)
     torch.testing.assert_close(moved[..., 2:][sel], base[..., 2:][sel], atol=1e-3, rtol=0)
+
+
+def test_radius_robot_edges_follow_presence_and_distance():
+    """With a radius that limits the robot's edges, a roll-out step's edge to the robot is on only where the robot is
+    present and within the radius of the agent's last observed position: a robot parked far away at the steps after
+    it leaves changes nothing, and moving the robot's plan out of everyone's reach gives the prediction of a robot
+    that left."""
+    model = _model(RRNNVel, radius=2.5)
+    b = _batch()
+    leave = _mask(range(OBS + 5, OBS + PRED))
+    left = model.predict(_robot(b, leave)).params
+    far = _robot(b, leave)
+    far.robot_pos[0, OBS + 5:] = torch.tensor([-30.0, 40.0])
+    assert torch.equal(model.predict(far).params, left)
+    away = replace(b, robot_pos=b.robot_pos.clone())
+    away.robot_pos[0, OBS + 5:] = torch.tensor([500.0, 500.0])  # present, but out of every agent's radius
+    torch.testing.assert_close(model.predict(away).params, left, atol=1e-6, rtol=0)

@@ -1,9 +1,13 @@
 """Uncertainty of a claim (issue 22, item 6): a 95 % interval of a mean over several training seeds and the scenes
-scored, by a two-level bootstrap. Each replicate draws the seeds with replacement and, within each drawn seed, that
-seed's scenes with replacement (scenes, not targets, are the independent units: the targets of one scene share its
-crowd); the statistic is the mean over the drawn seeds of each one's mean over its drawn scenes' records. The
-interval is the replicates' percentile range. For a paired comparison (the same targets under two settings) pass the
-per-record differences: an interval that holds 0 means "not measurably apart"."""
+scored, by a two-level bootstrap. The seeds are scored on the same test scenes (a crossed design), so each
+replicate draws the scenes once with replacement, the same draw for every seed (scenes, not targets, are the
+independent units: the targets of one scene share its crowd), and the seeds with replacement; the statistic is the
+mean over the drawn seeds of each one's mean over the drawn scenes' records. The interval is the replicates'
+percentile range. With 3 seeds the seed part of a percentile interval is coarse (it undercovers when the seeds
+disagree): read it as the spread the seeds and scenes show, not as an exact 95 %. For a paired comparison (the same
+targets under two settings) pass the per-record differences: an interval that holds 0 means "not measurably
+apart".
+"""
 
 from __future__ import annotations
 
@@ -36,30 +40,36 @@ class Interval:
 def seed_scene_interval(values: Sequence[np.ndarray], scenes: Sequence[np.ndarray], n_boot: int = 2000,
                         level: float = 0.95, seed: int = 0) -> Interval:
     """The mean of `values` (one array of per-record values per training seed, NaNs dropped) over seeds, with the
-    two-level bootstrap interval (module docstring); `scenes` labels each record's scene. Seeded: the same inputs
-    give the same interval."""
+    two-level bootstrap interval (module docstring); `scenes` labels each record's scene (the same labels across
+    seeds name the same scene). Seeded: the same inputs give the same interval, and k identical seeds give the
+    interval of one."""
     if len(values) != len(scenes) or not values:
         raise ValueError("seed_scene_interval: one array of values and one of scene labels per seed")
-    sums, counts = [], []
+    vals, labels = [], []
     for v, s in zip(values, scenes, strict=True):
         v, s = np.asarray(v, np.float64), np.asarray(s)
         ok = np.isfinite(v)
         if not ok.any():
             raise ValueError("seed_scene_interval: a seed without a finite value")
-        codes, inv = np.unique(s[ok], return_inverse=True)
-        sums.append(np.bincount(inv, weights=v[ok], minlength=len(codes)))
-        counts.append(np.bincount(inv, minlength=len(codes)).astype(np.float64))
-    per_seed = np.array([s.sum() / c.sum() for s, c in zip(sums, counts, strict=True)])
+        vals.append(v[ok])
+        labels.append(s[ok])
+    names = np.unique(np.concatenate(labels))
+    sums = np.zeros((len(vals), len(names)))
+    counts = np.zeros((len(vals), len(names)))
+    for k, (v, s) in enumerate(zip(vals, labels, strict=True)):
+        code = np.searchsorted(names, s)
+        sums[k] = np.bincount(code, weights=v, minlength=len(names))
+        counts[k] = np.bincount(code, minlength=len(names))
+    per_seed = sums.sum(axis=1) / counts.sum(axis=1)
     rng = np.random.default_rng(seed)
-    n_seeds = len(sums)
-    boot = np.zeros(n_boot)
-    for i, si in enumerate(rng.integers(0, n_seeds, (n_boot, n_seeds))):
-        tot = 0.0
-        for k in si:
-            pick = rng.integers(0, len(sums[k]), len(sums[k]))
-            tot += sums[k][pick].sum() / max(counts[k][pick].sum(), 1.0)
-        boot[i] = tot / n_seeds
+    scene_draw = rng.integers(0, len(names), (n_boot, len(names)))  # shared by the seeds (crossed design)
+    seed_draw = rng.integers(0, len(vals), (n_boot, len(vals)))
+    s_tot = np.stack([sums[:, d].sum(axis=1) for d in scene_draw])  # [n_boot, seeds]
+    c_tot = np.stack([counts[:, d].sum(axis=1) for d in scene_draw])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per = s_tot / c_tot  # a seed without records in a draw's scenes: NaN, left out of that replicate
+    boot = np.nanmean(np.take_along_axis(per, seed_draw, axis=1), axis=1)
     a = (1.0 - level) / 2
-    lo, hi = np.quantile(boot, [a, 1.0 - a])
-    return Interval(mean=float(per_seed.mean()), lo=float(lo), hi=float(hi), seeds=n_seeds,
-                    scenes=int(max(len(s) for s in sums)), level=level)
+    lo, hi = np.nanquantile(boot, [a, 1.0 - a])
+    return Interval(mean=float(per_seed.mean()), lo=float(lo), hi=float(hi), seeds=len(vals), scenes=len(names),
+                    level=level)

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import torch
 
-from trajkit.models.gaussian import bivariate_nll
+# the per-agent ADE / FDE / NLL live one layer down, where the training loop's roll-out validation scores with them:
+# one copy, re-exported here for the scorers
+from trajkit.models.rollout_val import ade, displacement, fde, masked_mean, nll  # noqa: F401
 
 CLOSE_RANGES_M = (5.0, 2.0)
 """The close-range radii reported beside the overall figures (issue 11: within 5 m and within 2 m of the vehicle at
@@ -26,36 +28,6 @@ ROBOT_RADIUS_M = 0.5
 robot's (the robot's clearance, the agent a point)."""
 COLLISION_CHUNK = 1 << 22
 """Pair-steps (windows x agents x others x steps) compared at once by `nearest_approach` (bounded memory)."""
-
-
-def displacement(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """Euclidean distance [..., P] between predicted and true positions [..., P, 2]."""
-    return torch.linalg.vector_norm(pred - gt, dim=-1)
-
-
-def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean over the last axis of the present entries; NaN where none is present."""
-    m = mask.to(values.dtype)
-    n = m.sum(dim=-1)
-    s = (values * m).nan_to_num(0.0).sum(dim=-1)
-    return torch.where(n > 0, s / n.clamp(min=1), torch.full_like(s, float("nan")))
-
-
-def ade(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Average displacement error [M]: mean distance of the mean prediction over the agent's present future steps."""
-    return _masked_mean(displacement(pred, gt), mask)
-
-
-def fde(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Final displacement error [M]: distance at the last future step; NaN for agents absent there."""
-    d = displacement(pred[..., -1, :], gt[..., -1, :])
-    return torch.where(mask[..., -1], d, torch.full_like(d, float("nan")))
-
-
-def nll(params: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean negative log-likelihood [M] (nats, positions in metres) of the true positions under the per-step
-    bivariate Gaussians params [M, P, 5], over present future steps."""
-    return _masked_mean(bivariate_nll(params, gt), mask)
 
 
 def mean_ade(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -31,7 +31,8 @@ def plan_sensitivity(model: TrajectoryModel, windows: WindowSet, shift_m: float 
                      radii: tuple[float, ...] = metrics.CLOSE_RANGES_M) -> dict[str, Any]:
     """Mean metres of predicted final-position change per metre of sideways plan shift (both sides averaged), over
     the targets of windows whose robot is present at its last two observed steps and through the whole horizon:
-    overall and within each of `radii` of the robot at the last observed step; with the target counts."""
+    overall and within each of `radii` of the robot at the last observed step; with the target counts. The targets
+    are those `evaluate` scores (present at the final predicted step)."""
     moved, dist = [], []
     for batch in progress(windows.batches(batch_size), desc=f"plan sensitivity {model.name}",
                           total=windows.n_batches(batch_size)):
@@ -39,7 +40,7 @@ def plan_sensitivity(model: TrajectoryModel, windows: WindowSet, shift_m: float 
         ok = batch.robot_mask[:, obs - 2 :].all(dim=1)
         if not bool(ok.any()):
             continue
-        sel = batch.target & ok[:, None]
+        sel = batch.target & batch.mask[:, :, -1] & ok[:, None]  # the scored targets (evaluate's)
         with torch.no_grad():
             base = model.predict(batch).mean[:, :, -1]
             per = [(model.predict(batch, lateral_shift(batch, s)).mean[:, :, -1] - base).norm(dim=-1)

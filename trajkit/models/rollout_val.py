@@ -11,8 +11,8 @@ collapses in roll-out still lowers its teacher-forced loss (issue 22, item 8). H
 - with `k` > 0, `rollout_sample_ade`, `rollout_sample_fde` (m): the mean over k roll-outs that feed back draws
   (`sample`, the paper's ADE/FDE), batch i seeded with `seed + i` (the same draws every epoch).
 
-The per-agent metrics are those of trajkit.eval.metrics (`ade`, `fde`, `nll`, `mean_ade`), here because models/ may
-not import eval/; eval/metrics.py should import these rather than keep its own copies.
+The per-agent metrics (`ade`, `fde`, `nll`) live here because models/ may not import eval/; trajkit.eval.metrics
+re-exports them (one copy).
 """
 
 from __future__ import annotations

@@ -242,6 +242,9 @@ def _checked_val(val: WindowSet, cfg: TrainConfig) -> WindowSet:
     if cfg.max_rollout_windows is not None and cfg.max_rollout_windows < 0 or cfg.rollout_samples < 0:
         raise TrajkitError(f"train config: max_rollout_windows and rollout_samples must be >= 0, got "
                            f"{cfg.max_rollout_windows} and {cfg.rollout_samples}")
+    if cfg.select not in rollout_val.SELECT_CHOICES:  # a TrainConfig built in Python skips the typed check
+        raise TrajkitError(f"train config: select must be one of {', '.join(rollout_val.SELECT_CHOICES)}, "
+                           f"got {cfg.select!r}")
     if cfg.max_rollout_windows == 0 and cfg.select != "val_loss":
         raise TrajkitError(f"train config: select = {cfg.select!r} needs roll-out validation windows; "
                            "max_rollout_windows = 0 leaves none (use select = \"val_loss\" or a cap > 0)")

@@ -253,8 +253,9 @@ std::vector<Tensor> rrnn_rollout(const std::vector<Tensor>& weights, const std::
     TORCH_CHECK(roll.size() == 8 || roll.size() == 11, "rrnn_rollout: roll holds 8 or 11 tensors");
     const Tensor act_r = per_step ? roll[8].contiguous() : act, a_nbr_r = per_step ? roll[9].contiguous() : a_nbr,
                  ms_r = per_step ? roll[10].contiguous() : m_scale;
-    TORCH_CHECK(!per_step || (act_r.size(0) == n_roll && act_r.size(1) == rb && a_nbr_r.size(1) == rn &&
-                              a_nbr_r.size(2) == d && ms_r.size(1) == rn),
+    TORCH_CHECK(!per_step || (act_r.size(0) == n_roll && act_r.size(1) == rb && a_nbr_r.size(0) == n_roll &&
+                              a_nbr_r.size(1) == rn && a_nbr_r.size(2) == d && ms_r.size(0) == n_roll &&
+                              ms_r.size(1) == rn),
                 "rrnn_rollout: per-step roll-out activity of the wrong shape");
     const float* pz = sample ? noise.data_ptr<float>() : nullptr;
     float* pfed = fed.data_ptr<float>();
