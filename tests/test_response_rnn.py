@@ -162,6 +162,7 @@ def _model(cls, **config):
     m = cls({"types": TYPES, "fallback_type": "pedestrian", **small, **config})
     m.stats = {"mean": [0.5, -0.3], "std": [2.0, 1.5]}
     m.extra["motion_std"] = [0.1, 0.3]
+    m.extra["edge_std"], m.extra["robot_edge_std"] = [1.2, 1.2], [0.8, 0.8]  # read by rrnn_vel_es only
     return m
 
 
