@@ -60,25 +60,21 @@ def _datasets(ap: argparse.ArgumentParser, spec: str) -> list[tuple[str, str]]:
     return out
 
 
-def _records(path: str, ds: str, pred: int, seed: int, budget: tuple[int, int], test_windows: int, out: Path
+def _records(path: str, ds: str, test: Any, seed: int, budget: tuple[int, int], out: Path
              ) -> dict[tuple[str, str], pd.DataFrame]:
-    """Per setting, the per-target records of this dataset, horizon and training seed (models trained or cached)."""
-    obs = HORIZONS[pred]
-    test = split_windows(load_windows(path, WindowSpec(obs, pred))).test.limit(test_windows, seed=0)
-    recs = {}
+    """Per setting, the per-target records of the test windows `test` of this dataset and training seed (each
+    model trained or taken from the cache once, then scored under each of its robot futures)."""
+    spec = test.spec
+    recs, models = {}, {}
     for name, future in SETTINGS:
-        run_dir = out / f"{ds}_h{pred}_{name}_s{seed}"
-        if not (run_dir / "model.json").exists():
-            train_named(name, path, obs, pred, run_dir, seed=seed, epochs=budget[0], max_train_windows=budget[1],
-                        max_val_windows=300, patience=0)
-        model = registry.load(run_dir)
-        recs[(name, future)] = evaluate_model(model, test, k=0, robot_future=future).set_index(KEY).sort_index()
+        if name not in models:
+            run_dir = out / f"{ds}_h{spec.pred_len}_{name}_s{seed}"
+            if not (run_dir / "model.json").exists():
+                train_named(name, path, spec.obs_len, spec.pred_len, run_dir, seed=seed, epochs=budget[0],
+                            max_train_windows=budget[1], max_val_windows=300, patience=0)
+            models[name] = registry.load(run_dir)
+        recs[(name, future)] = evaluate_model(models[name], test, k=0, robot_future=future).set_index(KEY).sort_index()
     return recs
-
-
-def _cell(values: list[np.ndarray], scenes: list[np.ndarray]) -> str:
-    iv = seed_scene_interval(values, scenes)
-    return iv.text("{:.3f}")
 
 
 def main() -> None:
@@ -103,7 +99,9 @@ def main() -> None:
     for ds, path in datasets:
         budget = budgets.get(ds, (a.epochs, a.windows))
         for pred in (int(h) for h in a.horizons.split(",")):
-            per_seed = [_records(path, ds, pred, s, budget, a.test_windows, out) for s in seeds]
+            test = split_windows(load_windows(path, WindowSpec(HORIZONS[pred], pred))).test.limit(a.test_windows,
+                                                                                                   seed=0)
+            per_seed = [_records(path, ds, test, s, budget, out) for s in seeds]
             for group, radius in GROUPS:
                 def pick(recs: dict, setting: tuple[str, str], radius: float = radius) -> pd.DataFrame:
                     r = recs[setting]
@@ -113,7 +111,8 @@ def main() -> None:
                 n = int(np.mean([len(b) for b in base]))
                 if n == 0:
                     continue
-                row: list[Any] = [ds, pred, group, n, _cell([b["fde_mean_fb"].to_numpy() for b in base], scenes)]
+                fde = seed_scene_interval([b["fde_mean_fb"].to_numpy() for b in base], scenes)
+                row: list[Any] = [ds, pred, group, n, fde.text("{:.3f}")]
                 entry: dict[str, Any] = {"dataset": ds, "pred_len": pred, "group": group, "targets": n}
                 for setting in SETTINGS[1:]:
                     # paired by target; cv / goal only where they replaced the plan (elsewhere the difference is 0)

@@ -23,7 +23,7 @@ import pandas as pd
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, json_safe, write_texts
-from trajkit.eval import protocols, robot_futures
+from trajkit.eval import metrics, protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.models import registry
@@ -202,8 +202,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     if cfg.protocol not in protocols.PROTOCOLS:
         raise TrajkitError(f"unknown protocol {cfg.protocol!r}; known: {', '.join(protocols.PROTOCOLS)}")
     robot_futures.check_robot_future(cfg.robot_future)
-    if not cfg.robot_radius > 0:
-        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {cfg.robot_radius:g}")
+    metrics.check_robot_radius(cfg.robot_radius)
     departures = paper_departures(cfg)
     out = check_writable(cfg.out)  # made when the first file is written: a bad input leaves no empty folder
     cache = Path(cfg.cache) if cfg.cache else out / "models"

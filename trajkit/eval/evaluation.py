@@ -10,7 +10,6 @@ import pandas as pd
 import torch
 
 from trajkit.core import markdown
-from trajkit.core.errors import TrajkitError
 from trajkit.core.progress import progress
 from trajkit.eval import metrics, robot_futures
 from trajkit.models.base import TrajectoryModel, check_rate
@@ -45,8 +44,7 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
     seed + i."""
     check_rate(model, windows.hz, "evaluation windows")
     robot_futures.check_robot_future(robot_future)
-    if not robot_radius > 0:
-        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {robot_radius:g}")
+    metrics.check_robot_radius(robot_radius)
     recs: list[pd.DataFrame] = []
     for bi, batch in enumerate(progress(windows.batches(batch_size), desc=f"evaluate {model.name}",
                                         total=windows.n_batches(batch_size))):
@@ -59,7 +57,7 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
                 samples: torch.Tensor | None = params[None, ..., :2]  # the one prediction
             else:
                 samples = model.sample(fed, k, seed=seed + bi).detach().cpu().float() if k > 0 else None
-        sel = batch.target & batch.mask[:, :, -1]  # scored: present at the final step (ADE and FDE alike)
+        sel = metrics.scored(batch)  # scored: targets present at the final step (ADE and FDE alike)
         gt = batch.pos[:, :, obs:][sel]
         fmask = batch.mask[:, :, obs:][sel]
         row: dict[str, Any] = {

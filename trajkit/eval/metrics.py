@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import torch
 
+from trajkit.core.errors import TrajkitError
+
 # the per-agent ADE / FDE / NLL live one layer down, where the training loop's roll-out validation scores with them:
 # one copy, re-exported here for the scorers
-from trajkit.models.rollout_val import ade, displacement, fde, masked_mean, nll  # noqa: F401
+from trajkit.models.rollout_val import ade, displacement, fde, masked_mean, nll, scored  # noqa: F401
 
 CLOSE_RANGES_M = (5.0, 2.0)
 """The close-range radii reported beside the overall figures (issue 11: within 5 m and within 2 m of the vehicle at
@@ -51,6 +53,13 @@ def min_fde(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torc
     """Best-of-k FDE [M] from samples [k, M, P, 2]: the smallest final error of any one sample."""
     per = torch.stack([fde(s, gt, mask) for s in samples])
     return per.min(dim=0).values
+
+
+def check_robot_radius(radius: float) -> float:
+    """`radius` (m) if it is a positive distance, else the one-line TrajkitError of --robot-radius."""
+    if not radius > 0:
+        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {radius:g}")
+    return radius
 
 
 def robot_distance(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_present: torch.Tensor) -> torch.Tensor:

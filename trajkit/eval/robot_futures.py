@@ -15,8 +15,6 @@ replaced futures are complete (present at every future step).
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import torch
 
 from trajkit.core.errors import TrajkitError
@@ -76,14 +74,9 @@ def robot_future(batch: Batch, kind: str) -> tuple[torch.Tensor | None, torch.Te
 
 def with_robot_future(batch: Batch, kind: str) -> tuple[Batch, torch.Tensor]:
     """The batch whose robot follows the future of `kind` in the windows where it is defined (present at every
-    future step there; `Batch.with_robot_future` per window), every other window as it is; and which windows [B]
-    were replaced. Per window, not `Batch.with_robot_future` on the whole batch: that marks the robot present in
-    every window, which would put a robot into windows that have none."""
+    future step there: `Batch.with_robot_future(..., where=...)`), every other window as it is, so no robot is put
+    into a window that has none; and which windows [B] were replaced."""
     future, replaced = robot_future(batch, kind)
     if future is None or not bool(replaced.any()):
         return batch, replaced
-    obs = batch.obs_len
-    rp, rm = batch.robot_pos.clone(), batch.robot_mask.clone()
-    rp[:, obs:] = torch.where(replaced[:, None, None], future.to(rp), rp[:, obs:])
-    rm[:, obs:] |= replaced[:, None]
-    return replace(batch, robot_pos=rp, robot_mask=rm), replaced
+    return batch.with_robot_future(future, where=replaced), replaced

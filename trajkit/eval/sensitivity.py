@@ -40,7 +40,7 @@ def plan_sensitivity(model: TrajectoryModel, windows: WindowSet, shift_m: float 
         ok = batch.robot_mask[:, obs - 2 :].all(dim=1)
         if not bool(ok.any()):
             continue
-        sel = batch.target & batch.mask[:, :, -1] & ok[:, None]  # the scored targets (evaluate's)
+        sel = metrics.scored(batch) & ok[:, None]  # the targets evaluate scores
         with torch.no_grad():
             base = model.predict(batch).mean[:, :, -1]
             per = [(model.predict(batch, lateral_shift(batch, s)).mean[:, :, -1] - base).norm(dim=-1)

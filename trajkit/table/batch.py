@@ -109,14 +109,21 @@ class Batch:
         mask[:, :, self.obs_len :] = False
         return replace(self, pos=pos, mask=mask)
 
-    def with_robot_future(self, robot_future: torch.Tensor | None) -> Batch:
-        """A copy whose controlled agent follows `robot_future` [B, pred_len, 2] after the last observed step."""
+    def with_robot_future(self, robot_future: torch.Tensor | None, where: torch.Tensor | None = None) -> Batch:
+        """A copy whose controlled agent follows `robot_future` [B, pred_len, 2] after the last observed step, present
+        at every future step; with `where` [B] bool only in those windows (the others keep their own future, and a
+        window without a robot stays without one)."""
         if robot_future is None:
             return self
+        obs = self.obs_len
         rp = self.robot_pos.clone()
         rm = self.robot_mask.clone()
-        rp[:, self.obs_len :] = robot_future.to(rp)
-        rm[:, self.obs_len :] = True
+        if where is None:
+            rp[:, obs:] = robot_future.to(rp)
+            rm[:, obs:] = True
+        else:
+            rp[:, obs:] = torch.where(where[:, None, None], robot_future.to(rp), rp[:, obs:])
+            rm[:, obs:] |= where[:, None]
         return replace(self, robot_pos=rp, robot_mask=rm)
 
     def to(self, device: torch.device | str) -> Batch:

@@ -130,8 +130,8 @@ class ResponseRNNNet(torch.nn.Module):
         e_in = (both[:, in_a] - both[:, in_b]) * (in_keep[..., None] * in_scale)
         x_nodes = pos[:, plan.node_slot]
         n_given = act.shape[0]
-        if n_roll:  # the activity of every step, roll-out steps after the given ones (index t0 + r)
-            act = torch.cat([act, act[-1:].expand(n_roll, -1) if roll_act is None else roll_act], dim=0)
+        if n_roll and roll_act is not None:  # the roll-out steps' own activity after the given steps (index t0 + r);
+            act = torch.cat([act, roll_act], dim=0)  # without it every roll-out step reads the last given step's
         act_nodes = act[:, plan.temporal_row] & node.real
         a_nbr = act[:, plan.nbr] & plan.nbr_valid  # [T0, Rn, D]
         m_scale = a_nbr.sum(dim=-1, keepdim=True).to(pos.dtype)  # m, number of active neighbours
@@ -226,7 +226,8 @@ class ResponseRNNNet(torch.nn.Module):
                 new = torch.addcmul(x_prev, mu, vscale) if self.incremental else mu
                 z = torch.cat([new, robot_roll[r], x_prev, r_prev], dim=0)
                 e_in = inc @ z if isinstance(inc, torch.Tensor) else z[inc[0]] - z[inc[1]]
-                step(torch.relu(_tiny(e_in, ew_roll, eb_in)), t0 + r, torch.relu(_tiny(new, nx_w, nx_b)), state)
+                step(torch.relu(_tiny(e_in, ew_roll, eb_in)), last if roll_act is None else t0 + r,
+                     torch.relu(_tiny(new, nx_w, nx_b)), state)
                 out = head(state[2])
                 outs.append(out[None])
                 fed.append(new)
