@@ -71,7 +71,8 @@ def _records(path: str, ds: str, test: Any, seed: int, budget: tuple[int, int], 
             run_dir = out / f"{ds}_h{spec.pred_len}_{name}_s{seed}"
             if not (run_dir / "model.json").exists():
                 train_named(name, path, spec.obs_len, spec.pred_len, run_dir, seed=seed, epochs=budget[0],
-                            max_train_windows=budget[1], max_val_windows=300, patience=0)
+                            max_train_windows=budget[1], max_val_windows=300, patience=0,
+                            resume=(run_dir / "checkpoint.pt").exists())  # an interrupted run goes on
             models[name] = registry.load(run_dir)
         recs[(name, future)] = evaluate_model(models[name], test, k=0, robot_future=future).set_index(KEY).sort_index()
     return recs

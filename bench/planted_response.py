@@ -30,7 +30,6 @@ import shutil
 import time
 import tomllib
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -43,6 +42,7 @@ from trajkit.app.response_eval import (
     start_batch,
     write_planted_table,
 )
+from trajkit.core.config import toml_text
 from trajkit.eval.plan import predict_paths
 from trajkit.eval.respond import load_model
 from trajkit.models import registry
@@ -52,15 +52,6 @@ from trajkit.table.schema import GRID_HZ
 MODELS = ("rrnn_vel", "rrnn_vel_norobot")
 TRAIN_OVERRIDES = {"max_val_windows": 256, "max_rollout_windows": 64, "patience": 0}
 """[train] keys of the bench's configs on top of the zoo's: a small seeded validation set, no early stop."""
-
-
-def toml_text(sections: dict[str, dict[str, Any]]) -> str:
-    """A zoo config's sections (flat tables of strings, numbers, booleans and lists) as TOML."""
-    lines = []
-    for name, table in sections.items():
-        lines.append(f"[{name}]")
-        lines += [f"{k} = {str(v).lower() if isinstance(v, bool) else json.dumps(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
 
 
 def bench_config(name: str, out: Path, lr: float | None) -> Path:

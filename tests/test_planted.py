@@ -1,7 +1,8 @@
 """The planted response (issue 22, item 4) and the robot's random manoeuvres (items 4 and 5): the planted world moves
 its agents by the documented closed form of the robot's next position, two robot paths differ only by the push,
 the manoeuvring robot stops, turns and changes speed at random times, the truth tables are written by their
-commands, and a briefly trained RRNN-Vel responds to the robot where its no-robot ablation cannot."""
+commands, and a small RRNN-Vel trained for seconds on a robot with an unsteady drive responds to the robot where
+its no-robot ablation cannot."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import copy
 
 import numpy as np
 import pandas as pd
-import pytest
 import torch
 from click.testing import CliRunner
 
@@ -135,27 +135,44 @@ def test_oracle_ranks_the_planted_paths():
     assert row["spearman"] > 0.95 and 0.9 < row["pred_disturbance"] / row["true_disturbance"] < 1.1
 
 
-TINY_TRAIN = {"epochs": 1, "max_train_windows": 48, "batch_size": 16, "max_val_windows": 32,
-              "max_rollout_windows": 16}
+TINY_MODEL = {"embed": 32, "edge_hidden": 64, "node_hidden": 32, "att_dim": 32}
+TINY_TRAIN = {"lr": 0.01, "patience": 0, "max_val_windows": 64, "max_rollout_windows": 16}
+TINY_JITTER = 1.0
+"""The tiny version's robot drives with an unsteady drive of 1 m per square-root second (about 26 cm a grid step,
+against the bench's 5 cm): its next position is nearly independent of its past, so the push is the dominant signal
+in every training window and a small RRNN-Vel (embeddings 32, edge LSTM 64, node LSTM 32) learns it in about 1,000
+Adam steps (lr 0.01, 20 epochs of 800 windows, batch 16: about 35 s on 2 cores). At the bench's jitter the same
+budget learns nothing (docs/counterfactual.md, "Planted response"). Response errors against the ablation's on
+training seeds 0-4: 0.29, 0.52, 0.39, 0.39, 0.46."""
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "RRNN-Vel learns the planted response with bench/planted_response.py's budget (12 x 3,000 windows, about 400 s: "
-    "rank corr 0.95, magnitude 0.93; docs/counterfactual.md) but not from this tiny table in seconds (probes of up "
-    "to 1,000 Adam steps at small sizes left its response error at the ablation's). Strict: flags the day a tiny "
-    "training learns it."))
 def test_tiny_training_learns_the_plant_where_the_ablation_cannot(tmp_path):
     """On a tiny planted table, RRNN-Vel's counterfactual response error (the error in the change each robot path
-    causes) is clearly below its no-robot ablation's, which cannot predict any change."""
+    causes, scored by eval-response against the simulator on the held-out planted scenario, at the bench's jitter)
+    is clearly below its no-robot ablation's, which cannot predict any change."""
+    from dataclasses import replace
+
     from trajkit.app import train_named
     from trajkit.app.response_eval import run_eval_response, write_planted_table
+    from trajkit.core.config import toml_text
+    from trajkit.models import registry
 
-    table = write_planted_table(tmp_path / "table", seeds=2, duration_s=40.0).parent
-    for name in ("rrnn_vel", "rrnn_vel_norobot"):
-        train_named(name, table, 4, 8, tmp_path / name, seed=0, patience=0, **TINY_TRAIN)
+    base = SCENARIOS["planted"].planted
+    base = replace(base, route=replace(base.route, jitter=TINY_JITTER))
+    table = write_planted_table(tmp_path / "table", seeds=8, duration_s=60.0, base=base).parent
+    for name, epochs in (("rrnn_vel", 20), ("rrnn_vel_norobot", 1)):  # the ablation's response is 0 at any budget
+        sections = {k: dict(v) for k, v in registry.load_config(name).items() if k in ("model", "train")}
+        sections["model"].update(TINY_MODEL)
+        sections["train"].update(TINY_TRAIN)
+        config = tmp_path / f"{name}.toml"
+        config.write_text(toml_text(sections))
+        train_named(name, table, 4, 8, tmp_path / name, config_path=config, seed=0, epochs=epochs,
+                    max_train_windows=800, batch_size=16)
     rep = run_eval_response([str(tmp_path / "rrnn_vel"), str(tmp_path / "rrnn_vel_norobot")], "planted", 5, 3,
                             tmp_path / "eval")
     rows = {r["model"]: r for r in rep["models"]}
     fed, blind = rows["rrnn_vel"], rows["rrnn_vel_norobot"]
     assert blind["pred_disturbance"] == 0.0  # the ablation cannot respond at all
+    assert blind["response_error"] > 0.02  # the paths do move the agents (centimetres)
     assert fed["response_error"] < 0.7 * blind["response_error"]
+    assert fed["pred_disturbance"] > 0.3 * fed["true_disturbance"]

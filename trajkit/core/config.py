@@ -136,3 +136,13 @@ def check_against_defaults(name: str, defaults: Mapping[str, Any], config: Mappi
     checked = parse(model, config or {}, source, section)
     given = set(config or {})
     return {k: (getattr(checked, k) if k in given else defaults[k]) for k in defaults}
+
+
+def toml_text(sections: Mapping[str, Mapping[str, Any]]) -> str:
+    """Config sections (flat tables of strings, numbers, booleans and lists, as a zoo config holds) as TOML text:
+    how a bench or a test writes a variant of a zoo config for `trajkit train --config`."""
+    lines = []
+    for name, table in sections.items():
+        lines.append(f"[{name}]")
+        lines += [f"{k} = {str(v).lower() if isinstance(v, bool) else json.dumps(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
