@@ -28,12 +28,12 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 from trajkit.core.executors import noop_task, run_tasks
+from trajkit.core.provenance import source_commit
 from trajkit.core.settings import data_root
 from trajkit.datasets.pipeline import run_pipeline
 from trajkit.datasets.samples import write_synthetic_sdd
@@ -129,19 +129,6 @@ def start_ray() -> float:
     return time.perf_counter() - t0
 
 
-def commit() -> str:
-    """The checkout's commit (with "+dirty" when files differ from it), or "unknown"."""
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return sha + ("+dirty" if dirty else "")
-
-
 def find_datasets(root: Path | None) -> dict[str, Path]:
     """The shared datasets present under `root` (default: the data root), saying which are skipped."""
     base = root or data_root()
@@ -211,7 +198,7 @@ def main() -> None:
     bags = herd_bags(args.bag_cache, args.bags, args.bag_cows, args.bag_duration) \
         if args.only != "datasets" and args.bags > 0 else []
     load0 = os.getloadavg()
-    print(f"commit {commit()}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+    print(f"commit {source_commit()}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"Python {platform.python_version()}, load average before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     ray_start = start_ray() if not args.no_ray else None
     try:

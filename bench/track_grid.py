@@ -21,7 +21,6 @@ import json
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ import pandas as pd
 from trajkit.core import markdown
 from trajkit.core.io import write_texts
 from trajkit.core.progress import progress
+from trajkit.core.provenance import source_commit
 from trajkit.robot.fusion import fuse_lidar
 from trajkit.robot.track_eval import evaluate
 from trajkit.sim.herd import HerdConfig, simulate_herd
@@ -80,21 +80,11 @@ def run_one(cows: int, beams: int, strength: float, seed: int, duration: float, 
             "scans": vis["scans"], "sim s": t_sim, "wall s": time.perf_counter() - t0}
 
 
-def _commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "trajkit", "bench"], capture_output=True,
-                               text=True).stdout.strip()
-        return out.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def report(rows: list[dict[str, Any]], args: argparse.Namespace, wall: float) -> dict[str, str]:
     """The Markdown, CSV and JSON texts of the grid."""
     df = pd.DataFrame(rows).sort_values(KEYS).reset_index(drop=True)
     means = df.groupby(KEYS[:3], as_index=False)[SHOWN].mean()
-    head = (f"Command: `python bench/track_grid.py {' '.join(sys.argv[1:])}`; commit {_commit()}; "
+    head = (f"Command: `python bench/track_grid.py {' '.join(sys.argv[1:])}`; commit {source_commit()}; "
             f"{platform.machine()} {os.cpu_count()} CPU cores ({platform.processor() or platform.platform()}); "
             f"{len(df)} runs of {args.duration:g} s simulated each; wall time {df['wall s'].sum() / 60:.1f} min "
             f"(sum over runs: simulate + fuse + evaluate twice; this invocation {wall / 60:.1f} min).\n\n"
@@ -125,7 +115,7 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, wall: float) ->
           f"{fmt(means, KEYS[:3])}\n\n### Every run\n\n{fmt(df, KEYS)}\n")
     buf = io.StringIO()
     df.to_csv(buf, index=False, float_format="%.4f")
-    meta = {"command": sys.argv, "commit": _commit(), "cpus": os.cpu_count(), "wall_s": wall,
+    meta = {"command": sys.argv, "commit": source_commit(), "cpus": os.cpu_count(), "wall_s": wall,
             "duration_s": args.duration, "runs": df.to_dict("records"), "means": means.to_dict("records")}
     return {"track_grid.md": md, "track_grid.csv": buf.getvalue(),
             "track_grid.json": json.dumps(meta, indent=1, default=float)}

@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import math
 import pickle
 import time
 from collections.abc import Callable
@@ -74,6 +75,9 @@ class TrainConfig:
     lr: float = 3e-3
     clip_norm: float = 10.0
     patience: int = 5  # epochs without a better `select` metric before stopping; 0: never stop early
+    plateau: float = 0.0  # converged (and stopped) once the best `select` of the last third of the epochs is not
+    #   better than the best before it by more than this fraction, after min_steps optimiser steps; 0: never
+    min_steps: int = 0  # optimiser steps before `plateau` may stop a run (trajkit campaign: 1,000)
     seed: int = 0
     device: str = "cpu"
     max_train_windows: int | None = None
@@ -112,14 +116,33 @@ class TrainConfig:
             d.pop("max_rollout_windows")
         if d["lazy_buffer_rows"] is None:  # in memory: the identity models had before lazy windows existed
             d.pop("lazy_buffer_rows")
+        if not d["plateau"]:  # no convergence stop: the identity models had before it existed
+            d.pop("plateau")
+            d.pop("min_steps")
         return d
 
     def resume_identity(self) -> dict[str, Any]:
-        """The settings a resumed run must share with its checkpoint (epochs and patience may grow)."""
+        """The settings a resumed run must share with its checkpoint (epochs, patience and the convergence stop
+        may change)."""
         d = self.identity()
-        for k in ("epochs", "patience"):
-            d.pop(k)
+        for k in ("epochs", "patience", "plateau", "min_steps"):
+            d.pop(k, None)
         return d
+
+
+def converged(history: list[dict[str, Any]], cfg: TrainConfig) -> bool:
+    """Whether a run has converged by `cfg.plateau` (trajkit campaign's rule): at least `cfg.min_steps` optimiser
+    steps and 3 epochs, and the best `cfg.select` of the last third of the epochs no better than the best before it
+    by more than `plateau` of its size. Never with plateau 0."""
+    n = len(history)
+    if cfg.plateau <= 0 or n < 3 or sum(int(h.get("steps", 0)) for h in history) < cfg.min_steps:
+        return False
+    scores = [rollout_val.value(h, cfg.select) for h in history]
+    recent = max(1, round(n / 3))
+    before, last = min(scores[:-recent]), min(scores[-recent:])
+    if not math.isfinite(before):
+        return False
+    return last > before - cfg.plateau * abs(before)
 
 
 def load_tensors(path: str | Path) -> Any:
@@ -326,6 +349,8 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
     for epoch in range(run.start_epoch, cfg.epochs):
         if cfg.patience and run.bad_epochs >= cfg.patience:  # patience 0: no early stopping (the paper)
             break
+        if run.history and run.history[-1].get("converged"):  # (a converged run resumed)
+            break
         t0 = time.perf_counter()
         train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)
         dt = time.perf_counter() - t0
@@ -344,8 +369,10 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
         # windows_per_s: every worker's windows (n_train counts whole batches) over the training pass's wall time
         entry.update({"select": cfg.select, "best": improved, "train_windows": n_train, "val_windows": n_val,
                       "train_s": round(dt, 4), "val_s": round(val_s, 4),
-                      "windows_per_s": round(n_train / dt, 1) if dt > 0 else None})
+                      "windows_per_s": round(n_train / dt, 1) if dt > 0 else None,
+                      "steps": math.ceil(n_train / cfg.batch_size)})
         run.history.append(entry)
+        entry["converged"] = converged(run.history, cfg)
         if out is not None:
             with atomic_path(out / CHECKPOINT_FILE) as tmp:
                 torch.save({"identity": ident, "epoch": epoch, "net": model.net.state_dict(),
@@ -353,6 +380,8 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
                             "best_val": run.best_val, "bad_epochs": run.bad_epochs, "best_state": run.best_state,
                             "extra": model.extra, "torch_rng": torch.get_rng_state()}, tmp)
             write_text_atomic(out / LOG_FILE, "".join(json.dumps(h) + "\n" for h in run.history))
+        if entry["converged"]:
+            break
 
 
 def _rollout(model: Trainable, windows: WindowSet, cfg: TrainConfig, group: distributed.Group | None

@@ -1,0 +1,143 @@
+"""The training campaign (trajkit.app.campaign, issue 24 item 1): the convergence rule, a campaign that trains and
+scores its runs with its state on disk, a stopped run resumed from its checkpoint, and bad campaign files as one
+line each."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+from click.testing import CliRunner
+from helpers_tables import synthetic_table
+
+from trajkit.app import campaign as cp
+from trajkit.app import train_named
+from trajkit.cli import main
+from trajkit.models.training import CHECKPOINT_FILE, TrainConfig, converged, read_log
+from trajkit.table.schema import write_table
+
+SMALL = {"max_train_windows": 48, "max_val_windows": 24, "max_rollout_windows": 16, "batch_size": 16}
+
+
+def _hist(scores, steps=120):
+    return [{"epoch": i + 1, "rollout_fde": s, "steps": steps} for i, s in enumerate(scores)]
+
+
+def test_converged_when_the_last_third_improves_by_at_most_the_plateau_after_min_steps():
+    cfg = TrainConfig(plateau=0.01, min_steps=1000, select="rollout_fde")
+    flat = _hist([1.0, 0.8, 0.7, 0.65, 0.6, 0.6, 0.599, 0.6, 0.598])  # last third: 0.598 vs 0.6 before: 0.3 %
+    assert converged(flat, cfg)
+    assert not converged(_hist([1.0, 0.8, 0.7, 0.65, 0.6, 0.6, 0.58, 0.57, 0.56]), cfg)  # still 7 % better
+    assert not converged(_hist([1.0, 0.6], steps=1000), cfg)  # fewer than 3 epochs
+    assert not converged(_hist([1.0, 0.8, 0.7, 0.65, 0.6, 0.6, 0.599, 0.6, 0.598], steps=100), cfg)  # 900 steps
+    assert not converged(flat, TrainConfig(plateau=0.0, select="rollout_fde"))  # no rule: never
+    nll = [{"epoch": i + 1, "rollout_nll": s, "steps": 500} for i, s in enumerate([-1.0, -1.5, -1.5])]
+    assert converged(nll, TrainConfig(plateau=0.01, min_steps=1000, select="rollout_nll"))  # a negative metric
+
+
+def test_the_convergence_rule_is_off_in_the_identity_by_default():
+    """Models trained before the rule existed keep their cache keys; a resume may change the rule."""
+    assert "plateau" not in TrainConfig().identity()
+    assert TrainConfig(plateau=0.01, min_steps=10).identity()["plateau"] == 0.01
+    assert "plateau" not in TrainConfig(plateau=0.01).resume_identity()
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    root = tmp_path_factory.mktemp("camp") / "table"
+    write_table(synthetic_table(n_scenes=2, n_agents=4, duration_s=40, seed=3, robot=True), root / "t.parquet")
+    return root
+
+
+def _campaign(tmp_path, table, models='["red", "ctrv"]', extra="", grid_extra=""):
+    path = tmp_path / "c.toml"
+    path.write_text(f"""[campaign]
+name = "t"
+out = "{tmp_path / 'state'}"
+max_epochs = 2
+min_steps = 1
+plateau = 0.01
+k = 2
+max_test_windows = 24
+{extra}
+[[grid]]
+models = {models}
+datasets = {{ synth = "{table}" }}
+horizons = [8]
+train = {{ {", ".join(f"{k} = {v}" for k, v in SMALL.items())} }}
+cap_reason = "seconds per test"
+{grid_extra}
+""")
+    return path
+
+
+def test_a_campaign_trains_scores_and_records_each_run(tmp_path, table):
+    path = _campaign(tmp_path, table)
+    r = CliRunner().invoke(main, ["campaign", "status", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "0 done, 0 running, 2 left" in r.output and "not yet estimable" in r.output
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "red@synth_h8_f0_s0: " in r.output and "ctrv@synth_h8_f0_s0: fitted (no optimiser)" in r.output
+    rec = json.loads((tmp_path / "state" / "red@synth_h8_f0_s0" / "run.json").read_text())
+    hist = read_log(tmp_path / "state" / "red@synth_h8_f0_s0" / "model")
+    assert rec["steps"] == sum(h["steps"] for h in hist) > 0 and rec["epochs"] == len(hist) <= 2
+    assert rec["windows_seen"] == sum(h["train_windows"] for h in hist) and rec["wall_s"] > 0
+    assert rec["converged"] in (True, False) and rec["stopped"] in ("converged", "max_epochs")
+    assert rec["test"]["fde_mean_fb"] > 0 and rec["commit"] and rec["train_overrides"] == SMALL
+    assert not (tmp_path / "state" / "red@synth_h8_f0_s0" / "model" / CHECKPOINT_FILE).exists()
+    assert json.loads((tmp_path / "state" / "ctrv@synth_h8_f0_s0" / "run.json").read_text())["converged"] is None
+    r = CliRunner().invoke(main, ["campaign", "status", str(path)])
+    assert "2 done, 0 running, 0 left" in r.output and "| red@synth_h8_f0_s0 | 1 | done |" in r.output
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 0 and "nothing left to run" in r.output
+    assert not (tmp_path / "state" / cp.LOCK_FILE).exists()
+
+
+def test_a_stopped_run_resumes_from_its_checkpoint(tmp_path, table):
+    """A run stopped after its first epoch (its checkpoint on disk) is resumable, and the campaign continues it:
+    its first epoch is the one already trained."""
+    path = _campaign(tmp_path, table, models='["red"]')
+    camp = cp.load_campaign(path)
+    (run,) = camp.runs
+    model_dir = camp.out / run.id / "model"
+    train_named("red", str(table), 12, 8, model_dir, seed=0, epochs=1, patience=0, plateau=0.01, min_steps=1,
+                **SMALL)
+    first = read_log(model_dir)
+    (model_dir / "model.json").unlink()  # as if stopped before the run's end
+    assert cp.run_state(camp, run, None) == "stopped"
+    assert "1 resumable" in cp.status(path)
+    cp.run_campaign(path)
+    hist = read_log(model_dir)
+    assert hist[0]["train_loss"] == first[0]["train_loss"] and len(hist) >= 1
+    assert cp.run_state(camp, run, None) == "done"
+
+
+@pytest.mark.parametrize(("models", "grid_extra", "message"), [
+    ('["no_such_model"]', "", "no_such_model"),
+    ('["red"]', "folds = [1]", "only fold 0"),
+    ('["red"]', "horizons = [9]", "not the paper's"),
+])
+def test_bad_campaign_files_are_one_line(tmp_path, table, models, grid_extra, message):
+    path = _campaign(tmp_path, table, models=models)
+    if grid_extra:
+        path.write_text(path.read_text().replace("horizons = [8]\n", "") + grid_extra + "\n")
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, r.output
+    assert not (tmp_path / "state").exists()
+
+
+def test_missing_files_caps_without_a_reason_and_a_second_runner_are_refused(tmp_path, table):
+    r = CliRunner().invoke(main, ["campaign", "status", str(tmp_path / "nope.toml")])
+    assert r.exit_code == 2 and "no such campaign file" in r.output
+    path = _campaign(tmp_path, table)
+    path.write_text(path.read_text().replace('cap_reason = "seconds per test"', ""))
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 2 and "cap_reason" in r.output
+    path = _campaign(tmp_path, table)
+    (tmp_path / "state").mkdir()
+    (tmp_path / "state" / cp.LOCK_FILE).write_text(json.dumps({"pid": os.getppid(), "run": "x"}))
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 2 and "already running" in r.output
+    assert "| red@synth_h8_f0_s0 | 1 | left |" in CliRunner().invoke(main, ["campaign", "status", str(path)]).output

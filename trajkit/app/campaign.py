@@ -1,0 +1,321 @@
+"""`trajkit campaign run|status CAMPAIGN.toml`: a resumable list of training runs, each trained until converged and
+then scored on its test split (issue 24).
+
+A campaign file holds a `[campaign]` table (CampaignConfig) and `[[grid]]` tables (Grid): each grid is the product
+of its models, datasets (name = table folder), horizons (predicted steps, observed as the paper pairs them), folds
+and seeds. Runs go in order of tier, then of the grids, datasets, horizons, seeds and models, so tier 1 is finished
+before tier 2 starts and a model and its ablation finish side by side.
+
+Converged (TrainConfig.plateau, min_steps): the roll-out validation metric that keeps the checkpoint (`[train]
+select`, never the teacher-forced loss alone) improved by at most `plateau` (1 %) over the last third of the epochs,
+after at least `min_steps` (1,000) optimiser steps; otherwise a run stops at `max_epochs` (the paper's 100).
+
+State lives on disk under `out` (relative paths are read from the working directory): RUN/model is the `trajkit
+train` folder, whose checkpoint after every epoch is what a stopped campaign resumes from; RUN/eval the `trajkit
+evaluate` output; RUN/run.json, written last, marks the run done and records its optimiser steps, windows seen,
+wall time, whether it converged and the commit. One runner at a time: `out/campaign.lock` names its process and
+run, so `status` can tell the run in progress from a stopped one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from trajkit.core import markdown
+from trajkit.core.config import STRICT, parse
+from trajkit.core.errors import TrajkitError
+from trajkit.core.io import ensure_writable_dir, write_text_atomic
+from trajkit.core.provenance import source_commit
+from trajkit.models import registry
+from trajkit.models.training import CHECKPOINT_FILE, TrainConfig, read_log
+from trajkit.table.windows import HORIZONS, spec_for_horizon
+
+LOCK_FILE = "campaign.lock"
+RUN_FILE = "run.json"
+
+
+@dataclass
+class CampaignConfig:
+    """The `[campaign]` table: where state lives and the convergence rule every run shares."""
+
+    __pydantic_config__ = STRICT
+
+    name: str
+    out: str
+    max_epochs: int = 100  # the paper's 100 epochs: the most a run trains
+    min_steps: int = 1000  # optimiser steps before a run may count as converged
+    plateau: float = 0.01  # converged: the selection metric improved by at most this fraction over the last third
+    k: int = 20  # sampled roll-outs of a generative model's paper-protocol ADE/FDE at test
+    max_test_windows: int | None = None  # test windows scored (a seeded draw); None: all
+
+
+@dataclass
+class Grid:
+    """A `[[grid]]` table: the product of its models, datasets, horizons, folds and seeds, in one tier. `train`
+    holds [train] keys on top of each model's zoo config (a window cap needs `cap_reason`)."""
+
+    __pydantic_config__ = STRICT
+
+    models: list[str]
+    datasets: dict[str, str]  # dataset name -> table folder
+    horizons: list[int] = field(default_factory=lambda: [12])
+    seeds: list[int] = field(default_factory=lambda: [0])
+    folds: list[int] = field(default_factory=lambda: [0])
+    tier: int = 1
+    train: dict[str, Any] = field(default_factory=dict)
+    cap_reason: str = ""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of a campaign."""
+
+    tier: int
+    model: str
+    dataset: str
+    data: str
+    horizon: int
+    fold: int
+    seed: int
+    train: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def id(self) -> str:
+        """The run's folder name: model@dataset_hH_fF_sS."""
+        return f"{self.model}@{self.dataset}_h{self.horizon}_f{self.fold}_s{self.seed}"
+
+
+@dataclass
+class Campaign:
+    """A parsed campaign file."""
+
+    path: Path
+    config: CampaignConfig
+    runs: list[Run]
+
+    @property
+    def out(self) -> Path:
+        return Path(self.config.out)
+
+
+_RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_dir", "resume"}
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and check a campaign file; every problem is one error naming the file and the table."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise TrajkitError(f"{path}: no such campaign file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise TrajkitError(f"{path}: not valid TOML: {e}") from None
+    unknown = set(raw) - {"campaign", "grid"}
+    if unknown:
+        raise TrajkitError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [campaign] and [[grid]]")
+    cfg = parse(CampaignConfig, raw.get("campaign"), str(path), "campaign")
+    if cfg.max_epochs < 1 or cfg.min_steps < 0 or not 0 < cfg.plateau < 1 or cfg.k < 0:
+        raise TrajkitError(f"{path}: [campaign] needs max_epochs >= 1, min_steps >= 0, 0 < plateau < 1, k >= 0")
+    grids = raw.get("grid") or []
+    if not grids:
+        raise TrajkitError(f"{path}: no [[grid]] table: a campaign needs at least one run")
+    runs: list[Run] = []
+    for i, g in enumerate(grids):
+        runs += _grid_runs(parse(Grid, g, str(path), f"grid {i + 1}"), f"{path}: [[grid]] {i + 1}")
+    ids = [r.id for r in runs]
+    dup = sorted({x for x in ids if ids.count(x) > 1})
+    if dup:
+        raise TrajkitError(f"{path}: runs listed twice: {', '.join(dup)}")
+    return Campaign(path, cfg, sorted(runs, key=lambda r: r.tier))  # (stable: each tier keeps its listed order)
+
+
+def _grid_runs(g: Grid, where: str) -> list[Run]:
+    """The runs of one grid, checked."""
+    for name in g.models:
+        registry.get(name)  # an unknown model: one line listing the known ones
+    bad = [h for h in g.horizons if h not in HORIZONS]
+    if bad:
+        raise TrajkitError(f"{where}: horizon(s) {bad} are not the paper's ({', '.join(map(str, HORIZONS))})")
+    if any(f != 0 for f in g.folds):
+        raise TrajkitError(f"{where}: folds {g.folds}: only fold 0 (each table's own test fold) is supported")
+    clash = _RESERVED_TRAIN & set(g.train)
+    if clash:
+        raise TrajkitError(f"{where}: train key(s) {', '.join(sorted(clash))} are set by the campaign itself")
+    TrainConfig.from_dict(dict(g.train), source=where, section="train")  # typed check of the overrides
+    if "max_train_windows" in g.train and not g.cap_reason.strip():
+        raise TrajkitError(f"{where}: train.max_train_windows caps the training windows; say why in cap_reason")
+    if not g.datasets:
+        raise TrajkitError(f"{where}: datasets is empty")
+    extra = tuple(sorted(g.train.items()))
+    return [Run(g.tier, m, ds, data, h, f, s, extra)
+            for (ds, data), h, s, f, m in itertools.product(g.datasets.items(), g.horizons, g.seeds, g.folds,
+                                                             g.models)]
+
+
+# --- state -------------------------------------------------------------------------------------------------------
+
+
+def _lock(out: Path) -> dict[str, Any] | None:
+    """The lock of a live runner (its pid, run and start), or None."""
+    try:
+        lock = json.loads((out / LOCK_FILE).read_text())
+        os.kill(int(lock["pid"]), 0)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return lock
+
+
+def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
+    """done, running, stopped (a checkpoint to resume from) or left."""
+    d = camp.out / run.id
+    if (d / RUN_FILE).is_file():
+        return "done"
+    if lock is not None and lock.get("run") == run.id:
+        return "running"
+    return "stopped" if (d / "model" / CHECKPOINT_FILE).is_file() else "left"
+
+
+def _record(camp: Campaign, run: Run) -> dict[str, Any] | None:
+    path = camp.out / run.id / RUN_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _log(camp: Campaign, run: Run) -> list[dict[str, Any]]:
+    try:
+        return read_log(camp.out / run.id / "model")
+    except (OSError, ValueError):
+        return []
+
+
+def _wall(history: list[dict[str, Any]]) -> float:
+    """Seconds of training in a log (training, validation and roll-out passes of every epoch, across resumes)."""
+    return float(sum(h.get("train_s", 0) + h.get("val_s", 0) + h.get("rollout_s", 0) for h in history))
+
+
+def _estimate(camp: Campaign, run: Run, done: list[dict[str, Any]]) -> float | None:
+    """Seconds left for `run`: the mean wall time of finished runs of its model on its dataset (else of its model,
+    else of any), less what it has trained; with none finished, its own epochs' pace projected to min_steps (half
+    as much again, for the plateau to show); None when nothing is known."""
+    for same in (("model", "dataset", "horizon"), ("model", "dataset"), ("model",), ()):
+        walls = [r["wall_s"] for r in done if all(r[k] == getattr(run, k) for k in same)]
+        if walls:
+            return max(0.0, sum(walls) / len(walls) - _wall(_log(camp, run)))
+    hist = _log(camp, run)
+    steps = [h.get("steps", 0) for h in hist]
+    if not hist or not sum(steps):
+        return None
+    epochs = min(camp.config.max_epochs, max(3, math.ceil(1.5 * camp.config.min_steps / (sum(steps) / len(hist)))))
+    return max(0.0, (epochs - len(hist)) * _wall(hist) / len(hist))
+
+
+def status(path: str | Path) -> str:
+    """`trajkit campaign status`: every run's state, steps, windows, wall time and convergence, then done / running /
+    left and the estimated time left."""
+    camp = load_campaign(path)
+    lock = _lock(camp.out)
+    rows, left_s, unknown = [], 0.0, 0
+    states = [run_state(camp, r, lock) for r in camp.runs]
+    done = [rec for rec in (_record(camp, r) for r in camp.runs) if rec is not None]
+    for run, state in zip(camp.runs, states, strict=True):
+        rec, hist = _record(camp, run), _log(camp, run)
+        if state != "done":
+            est = _estimate(camp, run, done)
+            left_s += est or 0.0
+            unknown += est is None
+        rows.append({"run": run.id, "tier": run.tier, "state": state,
+                     "epochs": len(hist), "steps": sum(int(h.get("steps", 0)) for h in hist),
+                     "windows": sum(int(h.get("train_windows", 0)) for h in hist),
+                     "wall_h": round((rec["wall_s"] if rec else _wall(hist)) / 3600, 2),
+                     "converged": rec.get("converged") if rec else "",
+                     "test_fde": (rec.get("test", {}).get("fde_mean_fb") if rec else None)})
+    counts = {s: states.count(s) for s in ("done", "running", "stopped", "left")}
+    eta = f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else "")
+    head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}): {counts['done']} done, "
+            f"{counts['running']} running, {counts['stopped'] + counts['left']} left "
+            f"({counts['stopped']} resumable); estimated time left {eta}\n\n")
+    return head + markdown.table(list(rows[0]), [list(r.values()) for r in rows])
+
+
+# --- running -----------------------------------------------------------------------------------------------------
+
+
+def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None = None) -> str:
+    """`trajkit campaign run`: train and score every run not yet done, in order (at most `max_runs`; with `only`,
+    the runs whose id contains it), resuming a stopped one from its checkpoint. Returns a summary."""
+    camp = load_campaign(path)
+    out = ensure_writable_dir(camp.out)
+    lock = _lock(out)
+    if lock is not None and lock.get("pid") != os.getpid():
+        raise TrajkitError(f"{out / LOCK_FILE}: campaign already running (process {lock['pid']}, run "
+                           f"{lock.get('run')}); stop it first or wait")
+    todo = [r for r in camp.runs if run_state(camp, r, None) != "done" and (only is None or only in r.id)]
+    if max_runs is not None:
+        todo = todo[:max_runs]
+    lines = []
+    try:
+        for run in todo:
+            write_text_atomic(out / LOCK_FILE, json.dumps({"pid": os.getpid(), "run": run.id,
+                                                           "since": datetime.now(UTC).isoformat()}))
+            rec = train_and_score(camp, run)
+            fde = rec["test"].get("fde_mean_fb")
+            lines.append(f"{run.id}: {rec['stopped']}; {rec['epochs']} epochs, {rec['steps']} steps, "
+                         f"{rec['wall_s'] / 60:.1f} min; test FDE (mean feedback) "
+                         f"{'-' if fde is None else f'{fde:.3f}'} m")
+    finally:
+        (out / LOCK_FILE).unlink(missing_ok=True)
+    return "\n".join(lines or ["nothing left to run"]) + "\n"
+
+
+def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
+    """Train `run` (resuming its checkpoint) under the campaign's convergence rule, score it on the test split, and
+    write RUN/run.json last. Returns the record."""
+    from trajkit.app import evaluate_named, train_named
+
+    c, d = camp.config, camp.out / run.id
+    spec = spec_for_horizon(run.horizon)
+    model_dir = d / "model"
+    t0 = time.perf_counter()
+    if not (model_dir / "model.json").is_file() or (model_dir / CHECKPOINT_FILE).is_file():
+        train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed,
+                    resume=(model_dir / CHECKPOINT_FILE).is_file(), epochs=c.max_epochs, patience=0,
+                    plateau=c.plateau, min_steps=c.min_steps, **dict(run.train))
+        (model_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # finished: the weights are in the model folder
+    fit_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    evaluate_named(model_dir, run.data, split="test", k=c.k, max_windows=c.max_test_windows, seed=0,
+                   out=d / "eval")
+    eval_s = time.perf_counter() - t1
+    hist = _log(camp, run)
+    ev = json.loads((d / "eval" / "evaluation.json").read_text())
+    overall = next((r for r in ev["rows"] if r.get("group", "all") == "all"), ev["rows"][0] if ev["rows"] else {})
+    learned = bool(hist)
+    conv = bool(hist[-1].get("converged")) if learned else None
+    best = min(hist, key=lambda h: _select_value(h)) if learned else {}
+    rec = {"id": run.id, "tier": run.tier, "model": run.model, "dataset": run.dataset, "data": run.data,
+           "horizon": run.horizon, "obs": spec.obs_len, "fold": run.fold, "seed": run.seed,
+           "train_overrides": dict(run.train), "epochs": len(hist),
+           "steps": sum(int(h.get("steps", 0)) for h in hist),
+           "windows_seen": sum(int(h.get("train_windows", 0)) for h in hist),
+           "wall_s": round(_wall(hist) if learned else fit_s, 1), "eval_s": round(eval_s, 1),
+           "converged": conv,
+           "stopped": ("converged" if conv else "max_epochs") if learned else "fitted (no optimiser)",
+           "select": best.get("select"), "best_epoch": best.get("epoch"),
+           "best_select_value": _select_value(best) if best else None,
+           "rule": {"max_epochs": c.max_epochs, "min_steps": c.min_steps, "plateau": c.plateau},
+           "test": overall, "commit": source_commit(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
+    write_text_atomic(d / RUN_FILE, json.dumps(rec, indent=2) + "\n")
+    return rec
+
+
+def _select_value(h: dict[str, Any]) -> float:
+    v = h.get(h.get("select") or "val_loss")
+    return float(v) if isinstance(v, int | float) else math.inf

@@ -1,0 +1,32 @@
+"""`trajkit campaign run|status`: the resumable training campaign of the trained zoo (trajkit.app.campaign)."""
+
+from __future__ import annotations
+
+import click
+
+from trajkit.cli.base import main
+
+
+@main.group()
+def campaign() -> None:
+    """A resumable list of training runs, each trained until converged, then scored (state on disk)."""
+
+
+@campaign.command("run")
+@click.argument("campaign_file", type=click.Path(path_type=str))
+@click.option("--max-runs", type=click.IntRange(min=1), default=None, help="Stop after this many runs.")
+@click.option("--only", default=None, help="Only the runs whose id (model@dataset_hH_fF_sS) contains this.")
+def campaign_run(campaign_file: str, max_runs: int | None, only: str | None) -> None:
+    """Train and score every run not yet done, in order, resuming a stopped run from its last checkpoint."""
+    from trajkit.app.campaign import run_campaign
+
+    click.echo(run_campaign(campaign_file, max_runs=max_runs, only=only), nl=False)
+
+
+@campaign.command("status")
+@click.argument("campaign_file", type=click.Path(path_type=str))
+def campaign_status(campaign_file: str) -> None:
+    """Every run's state (done, running, stopped, left), its steps and wall time, and the estimated time left."""
+    from trajkit.app.campaign import status
+
+    click.echo(status(campaign_file), nl=False)
