@@ -82,3 +82,13 @@ real-data-results: dut-parquet citr-parquet eth-ucy-parquet
 bench-zoo: setup
 	$(BIN)/trajkit bench --models all --quick --data $(OUT)/sdd --out $(OUT)/bench
 	$(BIN)/python bench/latency.py --threads 1 --data $(OUT)/sdd
+
+# --- the trained zoo (issue 24): a resumable training campaign, days on 2 cores; `trajkit campaign status` says where
+# it stands. The tables it reads (tables that are missing are skipped, the other runs go on) ---
+.PHONY: campaign campaign-tables
+CAMPAIGN ?= bench/campaigns/zoo.toml
+campaign-tables: dut-parquet citr-parquet arath-parquet  # and out/sdd: make sdd-parquet SDD_ROOT=...
+	test -f $(OUT)/herd_manoeuvres/herd_truth.parquet || $(BIN)/trajkit simulate herd-truth --routes manoeuvres \
+		--seeds 12 --duration 90 --out $(OUT)/herd_manoeuvres
+campaign: setup
+	$(BIN)/trajkit campaign run $(CAMPAIGN)

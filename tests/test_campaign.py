@@ -76,7 +76,7 @@ def test_a_campaign_trains_scores_and_records_each_run(tmp_path, table):
     path = _campaign(tmp_path, table)
     r = CliRunner().invoke(main, ["campaign", "status", str(path)])
     assert r.exit_code == 0, r.output
-    assert "0 done, 0 running, 2 left" in r.output and "not yet estimable" in r.output
+    assert "0 done, 0 running, 2 left" in r.output and "unknown (no run has trained yet)" in r.output
     r = CliRunner().invoke(main, ["campaign", "run", str(path)])
     assert r.exit_code == 0, r.output
     assert "red@synth_h8_f0_s0: " in r.output and "ctrv@synth_h8_f0_s0: fitted (no optimiser)" in r.output
@@ -141,3 +141,16 @@ def test_missing_files_caps_without_a_reason_and_a_second_runner_are_refused(tmp
     r = CliRunner().invoke(main, ["campaign", "run", str(path)])
     assert r.exit_code == 2 and "already running" in r.output
     assert "| red@synth_h8_f0_s0 | 1 | left |" in CliRunner().invoke(main, ["campaign", "status", str(path)]).output
+
+
+def test_a_run_listed_again_is_trained_once_and_a_missing_table_is_skipped(tmp_path, table):
+    path = _campaign(tmp_path, table, models='["ctrv"]')
+    text = path.read_text()
+    again = text[text.index("[[grid]]"):].replace("horizons = [8]", "horizons = [8]\ntier = 2")
+    missing = again.replace(f'synth = "{table}"', f'gone = "{tmp_path / "no_table"}"')
+    path.write_text(text + "\n" + again + "\n" + missing)
+    camp = cp.load_campaign(path)
+    assert [r.id for r in camp.runs] == ["ctrv@synth_h8_f0_s0", "ctrv@gone_h8_f0_s0"]
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "ctrv@gone_h8_f0_s0: skipped: no table at" in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output

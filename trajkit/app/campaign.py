@@ -131,11 +131,13 @@ def load_campaign(path: str | Path) -> Campaign:
     runs: list[Run] = []
     for i, g in enumerate(grids):
         runs += _grid_runs(parse(Grid, g, str(path), f"grid {i + 1}"), f"{path}: [[grid]] {i + 1}")
-    ids = [r.id for r in runs]
-    dup = sorted({x for x in ids if ids.count(x) > 1})
-    if dup:
-        raise TrajkitError(f"{path}: runs listed twice: {', '.join(dup)}")
-    return Campaign(path, cfg, sorted(runs, key=lambda r: r.tier))  # (stable: each tier keeps its listed order)
+    runs.sort(key=lambda r: r.tier)  # (stable: each tier keeps its listed order)
+    first: dict[str, Run] = {}
+    for r in runs:  # a run listed again (tier 2 repeats tier 1's seed 0) is the same run, trained once
+        if r.id in first and first[r.id].train != r.train:
+            raise TrajkitError(f"{path}: run {r.id} is listed twice with different train settings")
+        first.setdefault(r.id, r)
+    return Campaign(path, cfg, list(first.values()))
 
 
 def _grid_runs(g: Grid, where: str) -> list[Run]:
@@ -236,9 +238,11 @@ def status(path: str | Path) -> str:
                      "windows": sum(int(h.get("train_windows", 0)) for h in hist),
                      "wall_h": round((rec["wall_s"] if rec else _wall(hist)) / 3600, 2),
                      "converged": rec.get("converged") if rec else "",
-                     "test_fde": (rec.get("test", {}).get("fde_mean_fb") if rec else None)})
+                     "test_fde": (rec.get("test", {}).get("fde_mean_fb") if rec else "")})
     counts = {s: states.count(s) for s in ("done", "running", "stopped", "left")}
-    eta = f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else "")
+    left = len(camp.runs) - counts["done"]
+    eta = ("unknown (no run has trained yet)" if left and unknown == left else
+           f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else ""))
     head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}): {counts['done']} done, "
             f"{counts['running']} running, {counts['stopped'] + counts['left']} left "
             f"({counts['stopped']} resumable); estimated time left {eta}\n\n")
@@ -263,6 +267,9 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
     lines = []
     try:
         for run in todo:
+            if not Path(run.data).exists():  # a table not built yet: the other runs go on
+                lines.append(f"{run.id}: skipped: no table at {run.data} (how to build it: {camp.path})")
+                continue
             write_text_atomic(out / LOCK_FILE, json.dumps({"pid": os.getpid(), "run": run.id,
                                                            "since": datetime.now(UTC).isoformat()}))
             rec = train_and_score(camp, run)
