@@ -13,11 +13,11 @@ from trajkit.core.io import check_writable, ensure_writable_dir, write_texts
 from trajkit.eval.evaluation import evaluate_model, markdown_table, summarise
 from trajkit.eval.metrics import PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.models import ddp as ddp_group
-from trajkit.models import registry
+from trajkit.models import pretrained, registry
 from trajkit.models.distributed import Group
 from trajkit.models.training import train_config_for
 from trajkit.table.lazy import DEFAULT_BUFFER_ROWS, load_lazy_windows
-from trajkit.table.windows import WindowSpec, load_windows, split_windows
+from trajkit.table.windows import WindowSet, WindowSpec, load_windows, split_windows
 
 
 def train_named(name: str, data: str | Path, obs_len: int, pred_len: int, out: str | Path,
@@ -106,33 +106,55 @@ def _kept_line(best: dict[str, Any], history: list[dict[str, Any]]) -> str:
     return line
 
 
+SPLITS = ("test", "val", "train", "all")
+"""The window sets `trajkit evaluate --split` scores."""
+
+
+def split_windows_of(data: str | Path, obs_len: int, pred_len: int, split: str) -> WindowSet:
+    """The windows of one split of `data`: test, val or train (cut inside the folds, as training splits them), or
+    all (every window of the table, across fold boundaries: folds matter for a training split, not for scoring a
+    model that never saw the table)."""
+    if split not in SPLITS:
+        raise TrajkitError(f"unknown split {split!r}; known: {', '.join(SPLITS)}")
+    if split == "all":
+        return load_windows(data, WindowSpec(obs_len, pred_len, within_fold=False))
+    splits = split_windows(load_windows(data, WindowSpec(obs_len, pred_len)))
+    return {"test": splits.test, "val": splits.val, "train": splits.train}[split]
+
+
 def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test", k: int = 20,
                    max_windows: int | None = None, seed: int = 0, out: str | Path | None = None,
-                   device: str = "cpu", robot_future: str = "actual", robot_radius: float = ROBOT_RADIUS_M) -> str:
-    """`trajkit evaluate`: load the model in `model_dir` onto `device`, evaluate it on a split of `data` with the
-    robot future `robot_future` (trajkit.eval.robot_futures) and the robot collision distance `robot_radius`;
-    return Markdown (evaluation.json records the model's kind and the robot future)."""
+                   device: str = "cpu", robot_future: str = "actual", robot_radius: float = ROBOT_RADIUS_M,
+                   horizon: tuple[int, int] | None = None) -> str:
+    """`trajkit evaluate`: load the model `model_dir` names (a folder, a pretrained name or a model that needs no
+    weights: trajkit.models.pretrained; `horizon` (obs, pred) for the last) onto `device`, evaluate it on a split of
+    `data` with the robot future `robot_future` (trajkit.eval.robot_futures) and the robot collision distance
+    `robot_radius`; return Markdown (evaluation.json records the model's kind and the robot future)."""
 
-    model = registry.load(model_dir)
+    source = pretrained.resolve(model_dir)
+    model = pretrained.load(model_dir, horizon)
     if hasattr(model, "to"):
         model.to(device)
     hz = getattr(model, "horizon", {}) or {}
     if not {"obs_len", "pred_len"} <= set(hz):
         raise TrajkitError(f"{model_dir}: model records no horizon (obs_len, pred_len): was it trained?")
-    ws = load_windows(data, WindowSpec(int(hz["obs_len"]), int(hz["pred_len"])))
-    splits = split_windows(ws)
-    chosen = {"test": splits.test, "val": splits.val, "train": splits.train, "all": ws}[split]
+    chosen = split_windows_of(data, int(hz["obs_len"]), int(hz["pred_len"]), split)
+    data_hash = chosen.data_hash
     chosen = chosen.limit(max_windows, seed=seed)
     if len(chosen) == 0:
-        raise TrajkitError(f"{data}: no {split} windows for {hz['obs_len']}+{hz['pred_len']} steps")
+        raise TrajkitError(f"{data}: no {split} windows for {hz['obs_len']}+{hz['pred_len']} steps"
+                           + ("" if split == "all" else " inside the folds (--split all scores every window)"))
     recs = evaluate_model(model, chosen, k=k, seed=seed, robot_future=robot_future, robot_radius=robot_radius)
     summ = summarise(recs)
     note = ""
-    if getattr(model, "data_hash", "") and model.data_hash != ws.data_hash:
+    if getattr(model, "data_hash", "") and model.data_hash != data_hash:
         note = "note: these tables are not the ones the model was trained on (data hash differs)\n"
+    if source.kind == "by_name" and model.unfitted:
+        note += f"note: {model.name} {model.unfitted}\n"
     scored = (f"generative: ade/fde the mean of {k} roll-outs feeding back draws, min_* the best of them" if
               model.generative else "deterministic: ade/fde (and min_*) its one prediction")
-    md = (f"{model.display_name} on {split} ({len(chosen)} windows, {hz['obs_len']}+{hz['pred_len']} steps; "
+    where = {"all": "all: every window of the table, across fold boundaries"}.get(split, split)
+    md = (f"{model.display_name} on {where} ({len(chosen)} windows, {hz['obs_len']}+{hz['pred_len']} steps; "
           f"metres, NLL in nats; {scored}; *_mean_fb: the roll-out feeding back the means; col_*: its collision "
           f"rates, Col-I, Col-II and within {robot_radius:g} m of the robot; robot future: {robot_future})\n\n"
           + markdown_table(summ) + note)
@@ -141,7 +163,8 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
                 for r in summ.to_dict(orient="records")]
         write_texts(out, {"evaluation.md": md, "evaluation.csv": summ.to_csv(index=False),
                           "evaluation.json": json.dumps({
-                              "model": model.name, "split": split, "generative": bool(model.generative), "k": k,
+                              "model": model.name, "model_source": {"spec": source.spec, "kind": source.kind},
+                              "split": split, "generative": bool(model.generative), "k": k,
                               "robot_future": robot_future, "robot_radius": robot_radius,
                               "person_radius": PERSON_RADIUS_M,
                               "robot_future_replaced_targets": int(recs["robot_future_replaced"].sum())

@@ -26,6 +26,7 @@ from trajkit.eval.counterfactual import StartScore, predict_means, score_start, 
 from trajkit.eval.plan import SPEED_RANGE, arcs
 from trajkit.eval.respond import load_model
 from trajkit.eval.respond_paths import RobotState, family_path
+from trajkit.models import pretrained
 from trajkit.models.base import TrajectoryModel
 from trajkit.sim.counterfactual import (
     SENSE_RADIUS_M,
@@ -214,11 +215,15 @@ def report_markdown(rows: list[dict[str, Any]], sc: CfScenario, n_paths: int, me
 
 
 def model_labels(model_dirs: list[str], precision: str = "float32") -> dict[str, TrajectoryModel]:
-    """The trained models of `model_dirs`, each loaded once (predicting in `precision`), labelled by name (with the
-    folder where two share one)."""
+    """The models of `model_dirs` (trained folders, pretrained names, or models that need no weights:
+    trajkit.models.pretrained), each loaded once (predicting in `precision`), labelled by name (with the folder
+    where two share one); one loaded by name without weights takes the horizon of the others when they share one."""
+    trained = {d: load_model(d, precision) for d in model_dirs if pretrained.resolve(d).kind != "by_name"}
+    shared = {(int(m.horizon["obs_len"]), int(m.horizon["pred_len"])) for m in trained.values()}
+    horizon = next(iter(shared)) if len(shared) == 1 else None
     models: dict[str, TrajectoryModel] = {}
     for d in model_dirs:
-        model = load_model(d, precision)
+        model = trained.get(d) or load_model(d, precision, horizon)
         label = f"{model.name} ({Path(d).name})" if model.name in {m.name for m in models.values()} else model.name
         models[label] = model
     return models

@@ -11,6 +11,9 @@ import click
 from trajkit.core.errors import TrajkitError
 
 EXIT_USER_ERROR = 2
+MODEL_HELP = ("Folder written by `trajkit train`, a pretrained name (e.g. rrnn_vel@citr_h12: `trajkit models "
+              "--pretrained`) or a model that needs no weights (ctrv).")
+"""The help of every --model-dir (trajkit.models.pretrained resolves what it names)."""
 
 
 class _Group(click.Group):

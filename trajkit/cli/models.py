@@ -1,10 +1,10 @@
-"""Commands over the model zoo: train, evaluate, bench, curves, table1, models."""
+"""Commands over the model zoo: train, evaluate, bench, curves, table1, models, package-pretrained."""
 
 from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import main
+from trajkit.cli.base import MODEL_HELP, main
 from trajkit.core.errors import TrajkitError
 
 SELECT_CHOICES = ("val_loss", "rollout_ade", "rollout_fde", "rollout_nll")
@@ -66,9 +66,16 @@ ROBOT_RADIUS_HELP = "Metres: a predicted agent within this distance of the robot
 
 
 @main.command("evaluate")
-@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder written by `trajkit train`.")
+@click.option("--model-dir", "--model", "model_dir", required=True, type=click.Path(path_type=str),
+              help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
-@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
+@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True,
+              help="test, val, train: the training splits (windows inside the folds); all: every window of the "
+                   "table, across fold boundaries (a model that never saw it).")
+@click.option("--obs", "obs_len", type=click.IntRange(min=2), default=None,
+              help="Observed steps of a model loaded by name without weights (ctrv; default 20).")
+@click.option("--pred", "pred_len", type=click.IntRange(min=1), default=None,
+              help="Predicted steps of a model loaded by name without weights (ctrv; default 12).")
 @click.option("--k", type=int, default=20, show_default=True,
               help="Samples of a generative model (its ADE/FDE their mean, minADE/minFDE their best); a deterministic "
                    "model is scored on its one prediction.")
@@ -80,17 +87,25 @@ ROBOT_RADIUS_HELP = "Metres: a predicted agent within this distance of the robot
 @click.option("--robot-future", type=click.Choice(ROBOT_FUTURES), default="actual", show_default=True,
               help=ROBOT_FUTURE_HELP)
 @click.option("--robot-radius", type=float, default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
-def evaluate_cmd(model_dir: str, data: str, split: str, k: int, max_windows: int | None, seed: int,
-                 out: str | None, device: str, robot_future: str, robot_radius: float) -> None:
+def evaluate_cmd(model_dir: str, data: str, split: str, obs_len: int | None, pred_len: int | None, k: int,
+                 max_windows: int | None, seed: int, out: str | None, device: str, robot_future: str,
+                 robot_radius: float) -> None:
     """Evaluate a trained model (ADE, FDE, NLL, minADE/minFDE, collisions by dataset, agent type and close range)."""
     from trajkit.app import evaluate_named
+    from trajkit.models.pretrained import DEFAULT_HORIZON
 
+    horizon = None
+    if obs_len is not None or pred_len is not None:
+        horizon = (obs_len or DEFAULT_HORIZON[0], pred_len or DEFAULT_HORIZON[1])
     click.echo(evaluate_named(model_dir, data, split=split, k=k, max_windows=max_windows, seed=seed, out=out,
-                              device=device, robot_future=robot_future, robot_radius=robot_radius), nl=False)
+                              device=device, robot_future=robot_future, robot_radius=robot_radius,
+                              horizon=horizon), nl=False)
 
 
 @main.command("bench")
-@click.option("--models", "models_spec", default="all", show_default=True, help="'all' or names separated by commas.")
+@click.option("--models", "models_spec", default="all", show_default=True,
+              help="'all' or names separated by commas; a pretrained name (rrnn_vel@citr_h12) is scored as shipped, "
+                   "at its own horizon, not trained.")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
 @click.option("--horizons", "--pred", "horizons", default="8,12,20", show_default=True,
               help="Prediction horizons (grid steps), separated by commas; without --obs each must be one of the "
@@ -177,13 +192,41 @@ def table1_cmd(runs: tuple[str, ...], out: str | None) -> None:
 
 
 @main.command("models")
-def models_cmd() -> None:
+@click.option("--pretrained", "list_pretrained", is_flag=True,
+              help="List the shipped pretrained weights instead (name, dataset, horizon, test FDE, converged, size).")
+def models_cmd(list_pretrained: bool) -> None:
     """List the registered zoo models: the paper's rows, then the labelled variants (what each is built on, and
     whether it is generative, scored on k draws, or deterministic, scored on its one prediction)."""
     from trajkit.models import registry
+
+    if list_pretrained:
+        from trajkit.models.pretrained import listing_lines
+
+        click.echo("\n".join(listing_lines()))
+        return
 
     for n in registry.paper_then_variants():
         base = registry.base_of(n)
         kind = "generative" if registry.get(n).generative else "deterministic"
         click.echo(f"{n}\t{registry.get(n).display_name}\t" + ("paper row" if base is None else f"variant of {base}")
                    + f"\t{kind}")
+
+
+@main.command("package-pretrained")
+@click.argument("run_dir", type=click.Path(path_type=str))
+@click.option("--name", default=None, help="Pretrained name (default: the run's model@dataset_hH).")
+@click.option("--half", is_flag=True,
+              help="Store the weights in float16: measured on the run's test split, refused unless ADE and FDE change "
+                   "by under 1 mm; the change goes on the card.")
+@click.option("--max-windows", type=click.IntRange(min=1), default=None,
+              help="With --half: measure on at most this many test windows (seeded; default all).")
+@click.option("--root", type=click.Path(path_type=str), default=None,
+              help="Pretrained folder (default: $TRAJKIT_PRETRAINED, else the package's zoo/pretrained/).")
+@click.option("--replace", is_flag=True, help="Replace a pretrained model already shipped under --name.")
+def package_pretrained_cmd(run_dir: str, name: str | None, half: bool, max_windows: int | None, root: str | None,
+                           replace: bool) -> None:
+    """Package a finished campaign run (out/campaign/zoo/RUN: model/, eval/evaluation.json, run.json) as pretrained
+    weights loadable by name, with card.json and card.md (at most 30 MB of pretrained models in all)."""
+    from trajkit.app.pretrained_pack import package_run
+
+    click.echo(package_run(run_dir, name=name, half=half, root=root, max_windows=max_windows, replace=replace))

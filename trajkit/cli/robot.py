@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import _csv_list, _precision_option, main, simulate
+from trajkit.cli.base import MODEL_HELP, _csv_list, _precision_option, main, simulate
 
 
 @main.command("respond")
 @_precision_option
-@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder of a trained model.")
+@click.option("--model-dir", "--model", "model_dir", required=True, type=click.Path(path_type=str),
+              help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
 @click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
 @click.option("--at", "at", required=True, type=float, help="Time (s, t = frame / grid rate): the window whose last "
@@ -38,7 +39,8 @@ def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, pa
 
 @main.command("plan")
 @_precision_option
-@click.option("--model-dir", required=True, type=click.Path(path_type=str), help="Folder of a trained model.")
+@click.option("--model-dir", "--model", "model_dir", required=True, type=click.Path(path_type=str),
+              help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
 @click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
 @click.option("--at", "at", required=True, type=float, help="Time (s): the window whose last observed step is nearest.")
@@ -93,8 +95,9 @@ def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) ->
 
 @main.command("eval-response")
 @_precision_option
-@click.option("--model-dir", "model_dirs", required=True, multiple=True, type=click.Path(path_type=str),
-              help="Folder of a trained model; repeat to compare models (one horizon for all).")
+@click.option("--model-dir", "--model", "model_dirs", required=True, multiple=True,
+              type=click.Path(path_type=str),
+              help=MODEL_HELP + " Repeat to compare models (one horizon for all).")
 @click.option("--scenario", "scenario_name", default="herd", show_default=True,
               help="herd, herd-small, herd-none, herd-manoeuvres, analytic or planted "
                    "(trajkit.app.response_eval.SCENARIOS).")
@@ -112,8 +115,8 @@ def eval_response_cmd(model_dirs: tuple[str, ...], scenario_name: str, n_paths: 
 
 @main.command("plan-loop")
 @_precision_option
-@click.option("--model-dir", "model_dirs", multiple=True, type=click.Path(path_type=str),
-              help="Folder of a trained model to plan with; repeat for several (none: the straight baseline only).")
+@click.option("--model-dir", "--model", "model_dirs", multiple=True, type=click.Path(path_type=str),
+              help=MODEL_HELP + " Repeat for several (none: the straight baseline only).")
 @click.option("--episodes", default=10, show_default=True, help="Episodes per policy (held-out herd seeds).")
 @click.option("--cows", default=40, show_default=True, help="Cows in the herd.")
 @click.option("--max-s", default=60.0, show_default=True, help="Time limit per episode (s).")

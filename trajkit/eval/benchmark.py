@@ -5,7 +5,8 @@ where the data has a controlled agent and, for leave-one-out, the per-group tabl
 
 Trained models are cached under `<cache>/<name>-p<pred>-<key>/`, where the key hashes the model's name, its config,
 the training settings, the window spec, the SHA-256 of the data files and of the source of the model's module and of
-trajkit.models.training, so a change of any of them (code included) retrains.
+trajkit.models.training, so a change of any of them (code included) retrains. A pretrained name in --models
+(`rrnn_vel@citr_h12`, trajkit.models.pretrained) is scored as shipped, never trained, at its own horizon only.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, jso
 from trajkit.eval import metrics, protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
-from trajkit.models import registry
+from trajkit.models import pretrained, registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
 from trajkit.models.training import train_config_for
 from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, spec_for_horizon
@@ -91,12 +92,12 @@ def paper_departures(cfg: BenchConfig) -> list[str] | None:
 
 def parse_models(spec: str) -> list[str]:
     """'all' (every registered model: the paper's rows, then the labelled variants) or a comma-separated list of
-    registered names."""
+    registered names and pretrained names (`rrnn_vel@citr_h12`: scored, never trained, at its own horizon)."""
     if spec.strip().lower() == "all":
         return registry.paper_then_variants()
     out = [s.strip() for s in spec.split(",") if s.strip()]
     for n in out:
-        registry.get(n)
+        pretrained.model_class(n)
     if not out:
         raise TrajkitError("--models names no model")
     return out
@@ -147,8 +148,17 @@ def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], s
 
 def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Path
                    ) -> tuple[TrajectoryModel, dict[str, Any]]:
-    """The trained model of `name` for this fold: from the cache when its key matches, else trained and cached."""
+    """The trained model of `name` for this fold: from the cache when its key matches, else trained and cached; a
+    pretrained name (`model@tag`) is loaded as shipped."""
     splits = fold.splits
+    if "@" in name:
+        t0 = time.perf_counter()
+        model = pretrained.load(name)
+        if hasattr(model, "to"):
+            model.to(cfg.device)
+        return model, {"model": name, "horizon": splits.test.spec.pred_len, "obs": splits.test.spec.obs_len,
+                       "held_out": fold.name, "pretrained": True, "cached": True, "fit_s": 0.0,
+                       "load_s": round(time.perf_counter() - t0, 3)}
     sections = registry.load_config(name)
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
                             max_train_windows=cfg.max_train_windows, max_val_windows=cfg.max_val_windows,
@@ -186,6 +196,20 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     return model, info
 
 
+def pretrained_horizons(cfg: BenchConfig) -> dict[str, tuple[int, int]]:
+    """(observed, predicted) steps of each pretrained name in the bench's models; one whose horizon the bench does
+    not score is an error."""
+    own: dict[str, tuple[int, int]] = {}
+    asked = {(cfg.window_spec(h).obs_len, h) for h in cfg.horizons}
+    for name in (n for n in cfg.models if "@" in n):
+        hz = pretrained.load(name).horizon
+        own[name] = (int(hz["obs_len"]), int(hz["pred_len"]))
+        if own[name] not in asked:
+            raise TrajkitError(f"{name} is trained for {own[name][0]}+{own[name][1]} steps; the bench scores "
+                               f"{', '.join(f'{o}+{p}' for o, p in sorted(asked))} (--horizons, --obs)")
+    return own
+
+
 HEADLINE_WORDS = {"ade": "generative rows: mean of k roll-outs feeding back draws, the paper's protocol, with the "
                          "mean-feedback roll-out as 'fb'; deterministic rows: their one prediction",
                   "ade_mean_fb": "the roll-out feeding back the means: k = 0, no sampling; deterministic rows: their "
@@ -209,6 +233,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     results: list[dict[str, Any]] = []
     timings: list[dict[str, Any]] = []
     data_hash, hz, folds_used = "", None, {}
+    own = pretrained_horizons(cfg)
     for h in cfg.horizons:
         spec = cfg.window_spec(h)
         ws = load_windows(cfg.data, spec)
@@ -221,6 +246,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
                 raise TrajkitError(f"{cfg.data}: no test windows for horizon {h}"
                                    + (f" in {fold.name}" if fold.name else ""))
             for name in cfg.models:
+                if name in own and own[name] != (spec.obs_len, spec.pred_len):
+                    continue  # a pretrained model is scored at its own horizon only
                 model, info = _train_or_load(name, fold, cfg, cache)
                 t0 = time.perf_counter()
                 recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed, robot_future=cfg.robot_future,
@@ -242,7 +269,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
               "max_train_windows": cfg.max_train_windows, "max_val_windows": cfg.max_val_windows,
               "max_test_windows": cfg.max_test_windows, "k": cfg.k,
               "models": cfg.models, "obs": cfg.obs,
-              "deterministic": [n for n in cfg.models if not registry.get(n).generative],
+              "deterministic": [n for n in cfg.models if not pretrained.model_class(n).generative],
               "robot_future": cfg.robot_future, "robot_radius": cfg.robot_radius, "person_radius": PERSON_RADIUS_M,
               "horizons": cfg.horizons, "results": results, "timings": timings}
     md = table_markdown(table) + "\n" + lead_note(cfg.models, cfg.k, cfg.robot_future) + "\n"
@@ -265,8 +292,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
 def lead_note(models: list[str], k: int, robot_future: str = "actual") -> str:
     """The line under Table 1 that says what its ADE / FDE are, row by row: a generative model's mean over k draws,
     a deterministic model's one prediction (named), and which robot future the models predicted with."""
-    gen = [registry.get(n).display_name for n in models if registry.get(n).generative]
-    det = [registry.get(n).display_name for n in models if not registry.get(n).generative]
+    gen = [pretrained.display_name(n) for n in models if pretrained.model_class(n).generative]
+    det = [pretrained.display_name(n) for n in models if not pretrained.model_class(n).generative]
     parts = []
     if gen:
         parts.append(f"generative rows ({', '.join(gen)}): "
@@ -291,7 +318,7 @@ def collisions_markdown(results: list[dict[str, Any]], models: list[str], horizo
     cols = ["Model"] + [f"{ds} {h}" for ds in datasets for h in horizons]
     rows = []
     for name in models:
-        row = [registry.get(name).display_name]
+        row = [pretrained.display_name(name)]
         for ds in datasets:
             for h in horizons:
                 sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h)]
@@ -322,7 +349,7 @@ def table1(results: list[dict[str, Any]], models: list[str], horizons: list[int]
     datasets = sorted(df["dataset"].unique()) if len(df) else []
     rows = []
     for name in models:
-        display = registry.get(name).display_name
+        display = pretrained.display_name(name)
         row: dict[str, Any] = {"Model": display}
         for ds in datasets:
             for h in horizons:
@@ -355,11 +382,11 @@ def close_markdown(results: list[dict[str, Any]], models: list[str], horizons: l
         cols = ["Model"] + [f"{h} {g}" for h in horizons for g in SUMMARY_GROUPS]
         rows = []
         for name in models:
-            row = [registry.get(name).display_name]
+            row = [pretrained.display_name(name)]
             for h in horizons:
                 for g in SUMMARY_GROUPS:
                     sel = df[(df["model"] == name) & (df["dataset"] == ds) & (df["horizon"] == h) & (df["group"] == g)]
-                    row.append(lead_cell(sel, k, registry.get(name).generative))
+                    row.append(lead_cell(sel, k, pretrained.model_class(name).generative))
             rows.append(row)
         first = df[(df["dataset"] == ds) & (df["horizon"] == horizons[0])]
         counts = ", ".join(f"{g}: {int(first.loc[first['group'] == g, 'agents'].max())}" for g in SUMMARY_GROUPS
@@ -381,10 +408,10 @@ def loo_markdown(results: list[dict[str, Any]], models: list[str], horizons: lis
     for h in horizons:
         rows = []
         for name in models:
-            row = [registry.get(name).display_name]
+            row = [pretrained.display_name(name)]
             for g in groups:
                 sel = df[(df["model"] == name) & (df["dataset"] == g) & (df["horizon"] == h)]
-                sampled = len(sel) and k and registry.get(name).generative
+                sampled = len(sel) and k and pretrained.model_class(name).generative
                 row.append(pair_cell(sel, *headline(k)) + (f" ({pair_cell(sel, 'min_ade', 'min_fde')}; fb "
                                                            f"{pair_cell(sel, 'ade_mean_fb', 'fde_mean_fb')})"
                                                            if sampled else ""))

@@ -23,7 +23,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files
 from trajkit.eval.respond_paths import FAMILIES, RobotState, candidate_paths, read_paths_file
-from trajkit.models import registry
+from trajkit.models import pretrained
 from trajkit.models.base import TrajectoryModel, check_rate
 from trajkit.table.batch import Batch, repeat_batch
 from trajkit.table.schema import TrackTable, read_tables
@@ -95,9 +95,11 @@ class Response:
         return bool(np.allclose(self.mean, self.mean[:1], atol=1e-6, rtol=0))
 
 
-def load_model(model_dir: str | Path, precision: str = "float32") -> TrajectoryModel:
-    """The trained model in `model_dir`, which must record its horizon, set to predict in `precision`."""
-    model = registry.load(model_dir)
+def load_model(model_dir: str | Path, precision: str = "float32",
+               horizon: tuple[int, int] | None = None) -> TrajectoryModel:
+    """The model `model_dir` names (a trained folder, a pretrained name, or a model that needs no weights, built for
+    `horizon`: trajkit.models.pretrained), which must record its horizon, set to predict in `precision`."""
+    model = pretrained.load(model_dir, horizon)
     model.set_precision(precision)
     hz = getattr(model, "horizon", {}) or {}
     if not {"obs_len", "pred_len"} <= set(hz):

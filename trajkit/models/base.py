@@ -71,6 +71,9 @@ class TrajectoryModel(ABC):
     each), scored on its one prediction under every protocol, whose `sample` returns k identical copies of
     `predict`'s means (`point_samples`). Every registered model declares it (the registry refuses one that does
     not)."""
+    unfitted: ClassVar[str | None] = None
+    """Set by a model that predicts without training (`--model ctrv`, trajkit.models.pretrained): what the one built
+    by name from its zoo config, without a fit, lacks (said where it is scored); None: it needs trained weights."""
 
     def __init__(self, config: dict[str, Any] | None = None):
         self.config: dict[str, Any] = dict(config or {})

@@ -86,6 +86,8 @@ class CTRV(TrajectoryModel):
 
     display_name = "CTRV"
     generative = False  # one closed-form forecast per agent
+    unfitted = ("loaded by name without a fit: its sigmas are the defaults (0.1 m per predicted step, growing "
+                "linearly), so its NLL is not a fitted one; its ADE/FDE do not depend on them")
     default_config: ClassVar[dict[str, Any]] = {"window": 8, "min_speed": 0.05, "fit_windows": 5000}
 
     def __init__(self, config: dict[str, Any] | None = None):
