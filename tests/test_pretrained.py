@@ -92,6 +92,9 @@ def test_evaluate_by_name_scores_what_the_campaign_scored(root, runs, tmp_path):
     got = json.loads((tmp_path / "e" / "evaluation.json").read_text())
     want = json.loads((state / "red@synth_h8_f0_s0" / "eval" / "evaluation.json").read_text())
     assert got["rows"] == want["rows"] and got["model_source"] == {"spec": NAME, "kind": "pretrained"}
+    r = _run("evaluate", "--model", NAME, "--data", table, "--split", "all", "--k", 2, "--max-windows", 24,
+             "--out", tmp_path / "a")  # the issue's "done when" command
+    assert r.exit_code == 0 and "across fold boundaries" in r.output, r.output
 
 
 def test_unknown_names_are_one_line_listing_the_known_ones(root, runs):
@@ -191,3 +194,14 @@ def test_split_all_crosses_fold_boundaries(tmp_path):
     r = _run("evaluate", "--model", "ctrv", "--data", data, "--split", "test")
     assert r.exit_code == 0 and f"on test ({len(test)} windows, 20+12 steps" in r.output, r.output
     assert len(split_windows_of(data, 20, 12, "test")) == len(test)
+
+
+def test_a_run_without_weights_packages_too(root, runs):
+    """A fitted CTRV run (sigmas in model.json, no weights.pt) ships and loads by name with its fitted sigmas."""
+    pretrained_pack.package_run(runs[1] / "ctrv@synth_h8_f0_s0")
+    card = json.loads((root / "ctrv@synth_h8" / "card.json").read_text())
+    assert card["num_params"] == 0 and card["converged"] is None
+    assert not (root / "ctrv@synth_h8" / "weights.pt").exists()
+    assert len(trajkit.load("ctrv@synth_h8").sigma) == 8
+    with pytest.raises(trajkit.TrajkitError, match="drop --half"):
+        pretrained_pack.package_run(runs[1] / "ctrv@synth_h8_f0_s0", name="ctrv@h", half=True)
