@@ -116,10 +116,19 @@ def test_fast_and_line_by_line_parses_agree(eth_ucy_root):
     from trajkit.datasets import eth_ucy, ucy_vsp
 
     raw = (eth_ucy_root / "ucy" / "zara03" / "annotation.vsp").read_bytes()
-    fast, slow = ucy_vsp._fast(raw), ucy_vsp._slow(raw, "zara03")
-    assert fast is not None
+    fast, slow = ucy_vsp._fast(raw, "zara03"), ucy_vsp._slow(raw, "zara03")
+    assert fast is not None and fast.obstacles is None and slow.obstacles is None  # no shared file has obstacles
     for f in ("spline", "u", "v", "frame"):
         np.testing.assert_array_equal(getattr(fast, f), getattr(slow, f))
+    # the real splines followed by a static map (as in the UNIV files): the same splines, both parses agree
+    walls = raw + ("\r\n".join(OBSTACLES) + "\r\n").encode()
+    fast_w, slow_w = ucy_vsp._fast(walls, "zara03"), ucy_vsp._slow(walls, "zara03")
+    assert fast_w is not None and fast_w.lines == slow_w.lines == slow.lines + len(OBSTACLES)
+    for f in ("spline", "u", "v", "frame"):
+        np.testing.assert_array_equal(getattr(fast_w, f), getattr(slow, f))
+        np.testing.assert_array_equal(getattr(slow_w, f), getattr(slow, f))
+    assert fast_w.obstacles.first_line == slow_w.obstacles.first_line == raw.count(b"\n") + 1
+    np.testing.assert_array_equal(fast_w.obstacles.segments, slow_w.obstacles.segments)
     raw = (eth_ucy_root / "eth" / "seq_hotel" / "obsmat.txt").read_bytes()
     fast_rows = eth_ucy.read_numeric(raw, "o", eth_ucy.OBSMAT)
     np.testing.assert_array_equal(fast_rows, eth_ucy._scan(raw, "o", eth_ucy.OBSMAT)[0])
@@ -180,6 +189,11 @@ VSP = ["3 - the number of splines",
        "50.0 -40.0 10 0.0 - (2D point, m_id)", "-50.0 -40.0 50 0.0 - (2D point, m_id)",
        "2 - Num of control points",
        "0.0 0.0 20 0.0 - (2D point, m_id)", "10.0 0.0 40 0.0 - (2D point, m_id)"]
+OBSTACLES = ["2 - number of line obstacles",  # the static map some files (UNIV) hold after their splines
+             "-360.0 -100.0 360.0 -100.0 0 - left(x,y) right(x,y), type",
+             "-200.0 150.0 -200.0 288.0 1 - left(x,y) right(x,y), type",
+             "1 - number of cylinder obstacles",
+             "120.0 -60.0 - (center)", "15.0 0 7 - (radius, type, id)", "0 1000 - (start and end time)"]
 
 
 def _obsmat(n=12):
@@ -211,6 +225,67 @@ def test_generated_scenes_of_each_format(tmp_path):
     assert t.meta["reader"]["scenes"]["seq_x"]["frame_step_from"] == "data"
 
 
+def test_static_obstacles_after_the_splines_become_the_scenes_static_map(tmp_path):
+    """A vsp file with walls and cylinders after its splines: the same tracks as without them, and the obstacles
+    in world metres in the metadata's static_map (through the scene's transform; radius by the metres per pixel);
+    a file without them records no static map."""
+    from trajkit.datasets import ucy_vsp
+
+    tables = []
+    for name, lines in (("plain", VSP), ("walls", VSP + OBSTACLES)):
+        root = tmp_path / name
+        _write(root / "ucy" / "univ77" / "annotation.vsp", lines)
+        r = _run("run", "eth_ucy", "--root", root, "--out", tmp_path / f"o_{name}")
+        assert r.exit_code == 0, r.output
+        tables.append(read_table(tmp_path / f"o_{name}" / "eth_ucy.parquet"))
+    plain, walls = tables
+    assert "static map of 2 lines and 1 cylinders" in r.output, r.output
+    pd.testing.assert_frame_equal(plain.df, walls.df)
+    assert "static_map" not in plain.meta
+    smap = walls.meta["static_map"]["univ77"]
+    m = np.array(walls.meta["transforms"]["univ77"]["matrix"])  # affine: world = m @ [u, v, 1]
+
+    def world(u, v):
+        return list(m[:2, :2] @ [u, v] + m[:2, 2])
+
+    a, b = smap["lines"]
+    np.testing.assert_allclose([a["x1"], a["y1"], a["x2"], a["y2"]], world(-360, -100) + world(360, -100),
+                               atol=1e-12)
+    np.testing.assert_allclose([b["x1"], b["y1"], b["x2"], b["y2"]], world(-200, 150) + world(-200, 288),
+                               atol=1e-12)
+    assert (a["type"], b["type"]) == (0, 1)
+    (c,) = smap["cylinders"]
+    np.testing.assert_allclose([c["x"], c["y"]], world(120, -60), atol=1e-12)
+    np.testing.assert_allclose(c["radius"], 15.0 * np.sqrt(abs(np.linalg.det(m[:2, :2]))), rtol=1e-12)
+    assert (c["type"], c["id"], c["start"], c["end"]) == (0, 7, 0.0, 1000.0)
+    assert smap["file_lines"] == [12, 18]
+    info = walls.meta["reader"]["scenes"]["univ77"]
+    assert (info["line_obstacles"], info["cylinder_obstacles"], info["lines"]) == (2, 1, 18)
+    # the fast parse (obstacles found by their comment) and the line scan agree; comments are optional
+    raw = ("\n".join(VSP + OBSTACLES) + "\n").encode()
+    bare = ("\n".join(line.split(" - ")[0] for line in VSP + OBSTACLES) + "\n").encode()
+    fast, slow, scan = ucy_vsp._fast(raw, "u"), ucy_vsp._slow(raw, "u"), ucy_vsp.parse_vsp(bare, "u")
+    assert fast is not None and ucy_vsp._fast(bare, "u") is None
+    for got in (fast, scan):
+        for f in ("segments", "segment_type", "centre", "radius", "cylinder_type", "cylinder_id", "time"):
+            np.testing.assert_array_equal(getattr(got.obstacles, f), getattr(slow.obstacles, f))
+        np.testing.assert_array_equal(got.u, slow.u)
+    empty = ucy_vsp.parse_vsp(("\n".join(VSP + ["0 - number of line obstacles",
+                                                 "0 - number of cylinder obstacles"]) + "\n").encode(), "e")
+    assert empty.obstacles is not None and empty.obstacles.segments.shape == (0, 4) and len(empty.obstacles.radius) == 0
+
+
+def test_scale_at_is_the_jacobians_area_scale():
+    """A homography's metres per pixel at a point: sqrt|det J|, against finite differences."""
+    from trajkit.datasets.geometry import from_matrix
+
+    t = from_matrix([[0.02, 0.001, 7.5], [0.0005, 0.024, 6.8], [1e-4, -2e-4, 1.0]], "h")
+    u, v, e = np.array([120.0, -300.0]), np.array([-60.0, 200.0]), 1e-4
+    jx = (np.stack(t.apply(u + e, v)) - np.stack(t.apply(u - e, v))) / (2 * e)
+    jy = (np.stack(t.apply(u, v + e)) - np.stack(t.apply(u, v - e))) / (2 * e)
+    np.testing.assert_allclose(t.scale_at(u, v), np.sqrt(np.abs(jx[0] * jy[1] - jx[1] * jy[0])), rtol=1e-7)
+
+
 @pytest.mark.parametrize("folder,name,lines,fragment", [
     ("ucy/zara77", "annotation.vsp", VSP[:5] + ["3 - Num of control points"] + VSP[6:],
      "annotation.vsp:6: spline 2 declares 3 control points, but only 2 follow"),
@@ -222,6 +297,25 @@ def test_generated_scenes_of_each_format(tmp_path):
      "annotation.vsp:1: declares 4 splines, the file holds 3"),
     ("ucy/zara77", "annotation.vsp", VSP[:3] + ["0.0 25.0 0 90.0"] + VSP[4:],
      "annotation.vsp:4: frame 0 does not follow the previous control point's frame 0 of spline 1"),
+    ("ucy/zara77", "annotation.vsp", VSP + ["1 - Num of control points", "1.0 2.0 70 0.0"],
+     "annotation.vsp:12: more splines than the 3 the first line (line 1) declares"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:2],
+     "annotation.vsp:12: declares 2 line obstacles, but only 1 follow (the file ends)"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:2] + OBSTACLES[3:],
+     "annotation.vsp:12: declares 2 line obstacles, but only 1 follow (line 14 is a count)"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:3],
+     "annotation.vsp:12: the file ends after the 2 line obstacles this line declares: the number of cylinder "
+     "obstacles is due next"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:6],
+     "annotation.vsp:15: declares 1 cylinder obstacles, but the file ends in cylinder 1, where its (start and end "
+     "time) line is due"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:5] + ["15.0 0 - (radius, type, id)"] + OBSTACLES[6:],
+     "annotation.vsp:17: expected the (radius, type, id) line of cylinder 1 of 1 (line 15): 3 fields (radius type "
+     "id), got 2"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES[:2] + ["-200.0 150.0 -200.0 x 1"] + OBSTACLES[3:],
+     "annotation.vsp:14: non-numeric y2 'x'"),
+    ("ucy/zara77", "annotation.vsp", VSP + OBSTACLES + ["0 - number of cylinder obstacles"],
+     "annotation.vsp:19: more lines after the 1 cylinder obstacles that line 15 declares"),
     ("eth/seq_x", "obsmat.txt", _obsmat()[:2] + ["780 3 1.0 0.0 2.0"] + _obsmat()[2:],
      "obsmat.txt:3: expected 8 fields (frame id pos_x pos_z pos_y v_x v_z v_y), got 5"),
     ("eth/seq_x", "obsmat.txt", _obsmat() + [_obsmat()[3]], "obsmat.txt:13: duplicate row for id 2 frame 786 "

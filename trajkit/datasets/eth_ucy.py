@@ -9,7 +9,9 @@ from ONE file, chosen in this order:
    frames; people move linearly between control points, so each spline is sampled at the table's grid points
    (at every video frame where the grid step exceeds [stages] max_gap_s), then pixels -> world
    metres through the spec's `[transform]` (the shared trajkit.datasets.geometry code; the spec's matrices are
-   fitted to the benchmark's own files by bench/fit_ucy_transform.py). t = frame / video_fps.
+   fitted to the benchmark's own files by bench/fit_ucy_transform.py). t = frame / video_fps. The static obstacles
+   some files hold after their splines (walls and cylinders, the UNIV scenes among them) go, through the same
+   transform, to the table metadata's `static_map` (docs/format.md), for planning and collision metrics.
 2. `obsmat.txt` (ETH): `frame id pos_x pos_z pos_y v_x v_z v_y`, world metres; x = pos_x, y = pos_y.
 3. else the one other `.txt` of the folder (not `H.txt`, `info.txt`, `readme.txt`), in the benchmark's world
    format `frame id x y` (tab or space separated, metres), e.g. `students001.txt`.
@@ -145,6 +147,7 @@ class Scene:
     y: np.ndarray
     source: dict[str, Any]
     info: dict[str, Any] = field(default_factory=dict)
+    static_map: dict[str, Any] | None = None  # a vsp file's obstacles in metres (ucy_vsp.static_map)
 
 
 def _clock(fo: np.ndarray, io_: np.ndarray, same: np.ndarray, d: np.ndarray, given: int | None, period: float,
@@ -257,7 +260,12 @@ def read_scene(scene: str, path: Path, root: Path, rs: EthUcyReaderSettings, tra
             x, y = transform.apply(u, v)
         info = {"format": "vsp", "lines": sp.lines, "splines": sp.n_splines, "control_points": len(sp),
                 "video_fps": fps, "time": f"t = frame / {fps:g}", "sampled": sampled}
-        return Scene(ids, t, x, y, {**source, "format": "vsp"}, {**info, "agents": sp.n_splines, "samples": len(ids)})
+        smap = None
+        if sp.obstacles is not None:
+            smap = ucy_vsp.static_map(sp.obstacles, transform)
+            info.update(line_obstacles=len(smap["lines"]), cylinder_obstacles=len(smap["cylinders"]))
+        return Scene(ids, t, x, y, {**source, "format": "vsp"}, {**info, "agents": sp.n_splines, "samples": len(ids)},
+                     smap)
     kind, names, xy = ("obsmat", OBSMAT, ("pos_x", "pos_y")) if path.name == "obsmat.txt" else \
         ("world_txt", WORLD_TXT, ("x", "y"))
     a = read_numeric(raw, p, names)
@@ -367,12 +375,14 @@ class EthUcyReader(DatasetReader):
             done = dict(zip(big_first, progress(pool.map(one, big_first), desc="ETH/UCY scenes", total=len(scenes)),
                             strict=True))
         read = [done[s] for s in scenes]
-        tracks, sources, per_scene, records = [], [], {}, {}
+        tracks, sources, per_scene, records, static = [], [], {}, {}, {}
         totals = dict.fromkeys(("lines", "splines", "control_points", "samples"), 0)
         for scene, sc in zip(scenes, read, strict=True):
             tracks.append(scene_tracks(sc, scene))
             sources.append({"scene": scene, **sc.source, "rows": sc.info["lines"]})
             per_scene[scene] = sc.info
+            if sc.static_map is not None:
+                static[scene] = sc.static_map
             for k in totals:
                 totals[k] += int(sc.info.get(k, 0))
             records[scene] = transforms[scene].record() if scene in transforms else {
@@ -385,6 +395,7 @@ class EthUcyReader(DatasetReader):
             "reader": {"annotation_period_s": rs.annotation_period_s, "video_fps": rs.video_fps, **totals,
                        "scenes": per_scene},
             "dropped": {},
+            **({"static_map": static} if static else {}),  # only where a file has obstacles: old tables' bytes
         }
         return ReadResult(tracks=tracks, meta=meta)
 
@@ -394,6 +405,8 @@ class EthUcyReader(DatasetReader):
             rec = meta["transforms"][scene]
             how = f"{info['format']}, {info['time']}, {info['agents']} people, {info['samples']} samples"
             how += f", sampled {info['sampled']}" if "sampled" in info else ""
+            if "line_obstacles" in info:
+                how += f", static map of {info['line_obstacles']} lines and {info['cylinder_obstacles']} cylinders"
             if rec["method"] != "world":
                 how += f", pixels -> metres by {rec['method']}"
                 fit = (rec.get("provenance") or {}).get("fit_rms_m")

@@ -54,6 +54,17 @@ class PixelToWorld:
         out = cv2.perspectiveTransform(pts, m).reshape(-1, 2)
         return out[:, 0], out[:, 1]
 
+    def scale_at(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Metres per pixel at pixels (u, v): sqrt|det J| of the map's Jacobian there, so that a small pixel disc
+        of radius r covers the area of a world disc of radius r * scale (for sizes such as a cylinder's radius)."""
+        m = self.matrix
+        u = np.asarray(u, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        w = m[2, 0] * u + m[2, 1] * v + m[2, 2]
+        x, y = self.apply(u, v)
+        det = ((m[0, 0] - x * m[2, 0]) * (m[1, 1] - y * m[2, 1]) - (m[0, 1] - x * m[2, 1]) * (m[1, 0] - y * m[2, 0]))
+        return np.sqrt(np.abs(det)) / np.abs(w)
+
     def record(self) -> dict[str, Any]:
         """JSON-able description for the table metadata."""
         return {

@@ -10,26 +10,60 @@ sample per video frame from the first control point to the last, and `sample_gri
 only (what the reader uses). Person ids are the spline's position in the file, from 1 (as in the benchmark's
 `students001.txt`).
 
-Clean files take one pandas C parse (the comments cut off as `#` comments); only a refused file is scanned line by line,
-to name the line at fault: a wrong count of control points or splines, a field count other than 4, a non-numeric,
-non-finite or non-integer value, a frame not after the previous control point's."""
+Static obstacles (some files, the UNIV scenes among them) may follow the splines, in the same pixel frame: a line
+`N - number of line obstacles`, N lines `x1 y1 x2 y2 type - left(x,y) right(x,y), type` (a wall from its left to its
+right end), a line `M - number of cylinder obstacles`, then three lines per cylinder: `x y - (center)`,
+`radius type id - (radius, type, id)` and `start end - (start and end time)` (kept as written). `type` and `id` are
+integers; a radius is >= 0. The section is optional; where it starts, it is whole: both counts and every line they
+declare (a section cut short names its count line; a malformed line names itself). `static_map` maps it to metres.
+
+Clean files take one pandas C parse (the comments cut off as `#` comments; an obstacle section, found by its first
+comment, is parsed on its own); only a refused file is scanned line by line, to name the line at fault: a wrong
+count of control points, splines or obstacles, a field count other than the line's, a non-numeric, non-finite or
+non-integer value, a frame not after the previous control point's."""
 
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from trajkit.core.errors import BadLineError, TrajkitError
 
+if TYPE_CHECKING:
+    from trajkit.datasets.geometry import PixelToWorld
+
 FIELDS = ("x", "y", "frame", "gaze")
+SEGMENT = ("x1", "y1", "x2", "y2", "type")
+CYLINDER = (("x", "y"), ("radius", "type", "id"), ("start", "end"))
+"""The fields of a line obstacle and of a cylinder's three lines."""
+_CYLINDER_LINE = ("(center)", "(radius, type, id)", "(start and end time)")
+_OBSTACLES_AT = re.compile(rb"(?m)^[^\r\n]*number of line obstacles")
+
+
+@dataclass
+class Obstacles:
+    """The static obstacles after a vsp file's splines, in its pixel frame, in file order."""
+
+    segments: np.ndarray  # [n, 4] x1 y1 x2 y2: a wall from its left to its right end
+    segment_type: np.ndarray  # [n] int64
+    centre: np.ndarray  # [m, 2] cylinders' centres
+    radius: np.ndarray  # [m]
+    cylinder_type: np.ndarray  # [m] int64
+    cylinder_id: np.ndarray  # [m] int64
+    time: np.ndarray  # [m, 2] start and end time, as written
+    first_line: int  # the line of the number of line obstacles
+    last_line: int
 
 
 @dataclass
 class Splines:
-    """The control points of one vsp file, in file order: spline index (from 0), pixels, video frame."""
+    """The control points of one vsp file, in file order: spline index (from 0), pixels, video frame; and the
+    static obstacles after them (None where the file has no obstacle section)."""
 
     spline: np.ndarray  # int64
     u: np.ndarray
@@ -37,13 +71,44 @@ class Splines:
     frame: np.ndarray  # int64
     n_splines: int
     lines: int  # non-blank lines
+    obstacles: Obstacles | None = None
 
     def __len__(self) -> int:
         return len(self.frame)
 
 
-def _fast(raw: bytes) -> Splines | None:
-    """One typed pandas parse of a clean file; None where anything is off (the line scan then names it)."""
+def _rows(text: str, first: int = 1) -> list[tuple[int, list[str]]]:
+    """The non-blank lines of `text` as (line number from `first`, fields before any ` - ` comment)."""
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), start=first):
+        tok = line.split(" - ", 1)[0].split()
+        if tok:
+            rows.append((lineno, tok))
+    return rows
+
+
+def _fast(raw: bytes, path: str) -> Splines | None:
+    """One typed pandas parse of a clean file's splines (its obstacle section, found by its first comment, parsed
+    on its own); None where anything is off in the splines (the line scan then names it)."""
+    at = _OBSTACLES_AT.search(raw)
+    if at is not None and at.start() > 0:
+        head = raw[: at.start()]
+        sp = _fast_splines(head)
+        if sp is None:
+            return None
+        rows = _rows(raw[at.start():].decode("utf-8", errors="replace"),
+                     len(head.decode("utf-8", errors="replace").splitlines()) + 1)
+        try:
+            sp.obstacles = _obstacles(path, rows, 0)
+        except BadLineError:
+            return None  # the line scan names it (its message is the authority)
+        sp.lines += len(rows)
+        return sp
+    return _fast_splines(raw)
+
+
+def _fast_splines(raw: bytes) -> Splines | None:
+    """The pandas parse of splines only."""
     if b"#" in raw:
         return None
     end = raw.find(b"\n")
@@ -115,13 +180,72 @@ def _point(path: str, lineno: int, tok: list[str]) -> tuple[float, float, float]
     return vals[0], vals[1], vals[2]
 
 
+def _integers(path: str, lineno: int, tok: list[str], names: tuple[str, ...], vals: list[float],
+              which: tuple[str, ...]) -> None:
+    """Refuse a field of `which` (of the line's `names`) that is not an integer."""
+    for name in which:
+        f = vals[names.index(name)]
+        if f != int(f):
+            raise BadLineError(path, lineno, f"{name} {tok[names.index(name)]!r} is not an integer")
+
+
+def _obstacles(path: str, rows: list[tuple[int, list[str]]], pos: int) -> Obstacles:
+    """The obstacle section from `rows[pos]` (its number of line obstacles) to the end of the file; it must hold
+    exactly what its two counts declare."""
+    n_at = rows[pos][0]
+    n = _count(path, n_at, rows[pos][1], "the number of line obstacles", 0)
+    pos += 1
+    seg: list[list[float]] = []
+    for i in range(n):
+        if pos >= len(rows) or len(rows[pos][1]) == 1:
+            nxt = f"line {rows[pos][0]} is a count" if pos < len(rows) else "the file ends"
+            raise BadLineError(path, n_at, f"declares {n} line obstacles, but only {i} follow ({nxt})")
+        at, tok = rows[pos]
+        vals = numeric_fields(path, at, tok, SEGMENT)
+        _integers(path, at, tok, SEGMENT, vals, ("type",))
+        seg.append(vals)
+        pos += 1
+    if pos >= len(rows):
+        raise BadLineError(path, n_at, f"the file ends after the {n} line obstacles this line declares: the "
+                                       "number of cylinder obstacles is due next")
+    m_at = rows[pos][0]
+    if len(rows[pos][1]) != 1 and n:
+        raise BadLineError(path, n_at, f"declares {n} line obstacles, but more follow (line {m_at})")
+    m = _count(path, m_at, rows[pos][1], "the number of cylinder obstacles", 0)
+    pos += 1
+    cyl: list[list[float]] = []
+    for c in range(1, m + 1):
+        vals = []
+        for names, label in zip(CYLINDER, _CYLINDER_LINE, strict=True):
+            if pos >= len(rows):
+                raise BadLineError(path, m_at, f"declares {m} cylinder obstacles, but the file ends in cylinder "
+                                               f"{c}, where its {label} line is due")
+            at, tok = rows[pos]
+            if len(tok) != len(names):
+                raise BadLineError(path, at, f"expected the {label} line of cylinder {c} of {m} (line {m_at}): "
+                                             f"{len(names)} fields ({' '.join(names)}), got {len(tok)}")
+            got = numeric_fields(path, at, tok, names)
+            if names is CYLINDER[1]:
+                _integers(path, at, tok, names, got, ("type", "id"))
+                if got[0] < 0:
+                    raise BadLineError(path, at, f"negative radius {tok[0]!r}")
+            vals += got
+            pos += 1
+        cyl.append(vals)
+    if pos < len(rows):
+        raise BadLineError(path, rows[pos][0], f"more lines after the {m} cylinder obstacles that line {m_at} "
+                                               "declares")
+    s = np.asarray(seg, np.float64).reshape(-1, 5)
+    c_ = np.asarray(cyl, np.float64).reshape(-1, 7)
+    return Obstacles(segments=s[:, :4].copy(), segment_type=s[:, 4].astype(np.int64), centre=c_[:, :2].copy(),
+                     radius=c_[:, 2].copy(), cylinder_type=c_[:, 3].astype(np.int64),
+                     cylinder_id=c_[:, 4].astype(np.int64), time=c_[:, 5:].copy(), first_line=n_at,
+                     last_line=rows[pos - 1][0])
+
+
 def _slow(raw: bytes, path: str) -> Splines:
     """Line-by-line parse naming the first line at fault (the authority: the fast path only ever defers to it)."""
-    rows = []
-    for lineno, line in enumerate(raw.decode("utf-8", errors="replace").splitlines(), start=1):
-        tok = line.split(" - ", 1)[0].split()
-        if tok:
-            rows.append((lineno, tok))
+    rows = _rows(raw.decode("utf-8", errors="replace"))
     if not rows:
         raise TrajkitError(f"{path}: empty file (its first line gives the number of splines)")
     n = _count(path, rows[0][0], rows[0][1], "the number of splines", 0)
@@ -148,19 +272,42 @@ def _slow(raw: bytes, path: str) -> Splines:
                                              f"frame {frame[-1]} of spline {s}")
             spline.append(s - 1), u.append(x), v.append(y), frame.append(int(f))
             pos += 1
+    obstacles = None
     if pos < len(rows):
         at, tok = rows[pos]
         if len(tok) == len(FIELDS) and n:
             raise BadLineError(path, count_at, f"spline {n} declares {k} control points, but more follow "
                                                f"(line {at})")
-        raise BadLineError(path, at, f"more splines than the {n} the first line (line {rows[0][0]}) declares")
+        if len(tok) == 1 and pos + 1 < len(rows) and len(rows[pos + 1][1]) == len(FIELDS):
+            raise BadLineError(path, at, f"more splines than the {n} the first line (line {rows[0][0]}) declares")
+        if len(tok) != 1:
+            raise BadLineError(path, at, f"after the {n} splines that line {rows[0][0]} declares, expected the "
+                                         f"number of line obstacles (one number), got {len(tok)} fields")
+        obstacles = _obstacles(path, rows, pos)  # a count not followed by a control point
     return Splines(spline=np.asarray(spline, np.int64), u=np.asarray(u, np.float64), v=np.asarray(v, np.float64),
-                   frame=np.asarray(frame, np.int64), n_splines=n, lines=len(rows))
+                   frame=np.asarray(frame, np.int64), n_splines=n, lines=len(rows), obstacles=obstacles)
+
+
+def static_map(obs: Obstacles, transform: PixelToWorld) -> dict[str, Any]:
+    """The obstacles in world metres, as the table metadata's `static_map` entry of their scene (docs/format.md):
+    end points and centres through `transform`; a radius times the map's metres per pixel at its centre (the
+    equal-area disc, where the x and y scales differ); types, ids and times as written."""
+    x, y = transform.apply(obs.segments[:, [0, 2]].ravel(), obs.segments[:, [1, 3]].ravel())
+    ends = np.c_[x.reshape(-1, 2), y.reshape(-1, 2)][:, [0, 2, 1, 3]]  # x1 y1 x2 y2
+    cx, cy = transform.apply(obs.centre[:, 0], obs.centre[:, 1])
+    r = obs.radius * transform.scale_at(obs.centre[:, 0], obs.centre[:, 1])
+    segments = [{"x1": float(a), "y1": float(b), "x2": float(c), "y2": float(d), "type": int(k)}
+                for (a, b, c, d), k in zip(ends, obs.segment_type, strict=True)]
+    cylinders = [{"x": float(a), "y": float(b), "radius": float(rr), "type": int(k), "id": int(i),
+                  "start": float(t0), "end": float(t1)}
+                 for a, b, rr, k, i, (t0, t1) in zip(cx, cy, r, obs.cylinder_type, obs.cylinder_id, obs.time,
+                                                     strict=True)]
+    return {"lines": segments, "cylinders": cylinders, "file_lines": [obs.first_line, obs.last_line]}
 
 
 def parse_vsp(raw: bytes, path: str) -> Splines:
     """The control points of a vsp file's bytes; any malformed line is a BadLineError naming `path` and the line."""
-    fast = _fast(raw) if raw.strip() else None
+    fast = _fast(raw, path) if raw.strip() else None
     return fast if fast is not None else _slow(raw, path)
 
 
