@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
+import click
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -17,6 +20,9 @@ from trajkit.cli import main
 from trajkit.models import registry
 from trajkit.table.schema import ARROW_SCHEMA, write_table
 from trajkit.table.stages import StageSettings, build_table
+from trajkit.table.windows import WindowSpec, load_windows, split_windows
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(*args: str):
@@ -42,7 +48,18 @@ def test_train_then_evaluate(data, tmp_path):
     assert "| synth | all |" in r.output and "| synth | within 5 m |" in r.output
     assert "type=pedestrian" in r.output
     rows = json.loads((tmp_path / "ev" / "evaluation.json").read_text())["rows"]
-    assert rows[0]["ade"] > 0 and rows[0]["agents"] > 0
+    # the headline ADE / FDE recomputed here from the saved model's predictions on the test windows (RED is
+    # deterministic: one forecast, scored on the targets present at the last predicted step)
+    model = registry.load(out)
+    errs = []
+    for b in split_windows(load_windows(data, WindowSpec(12, 8))).test.batches(64):
+        sel = b.target & b.mask[:, :, -1]
+        d = (model.predict(b).mean - b.pos[:, :, b.obs_len:]).norm(dim=-1)[sel]  # [targets, 8] metres
+        m = b.mask[:, :, b.obs_len:][sel]
+        errs += [(float(d[i][m[i]].mean()), float(d[i, -1])) for i in range(len(d))]
+    ade, fde = (sum(e[j] for e in errs) / len(errs) for j in (0, 1))
+    assert rows[0]["group"] == "all" and rows[0]["agents"] == len(errs) > 0
+    assert rows[0]["ade"] == pytest.approx(ade, rel=1e-5) and rows[0]["fde"] == pytest.approx(fde, rel=1e-5)
     again = _run("evaluate", "--model-dir", str(out), "--data", str(data), "--k", "5")
     assert again.output == r.output  # seeded: identical metrics
 
@@ -148,32 +165,53 @@ def test_device_cuda_without_cuda_is_an_error(data, tmp_path):
     assert r.exit_code == 2 and "no CUDA device is available" in r.output, r.output
 
 
-def test_every_documented_command_is_registered():
-    """The README's commands all exist (guards against a section of cli.py going missing in a merge)."""
-    from trajkit.cli import main
-
-    assert {"run", "demo", "simulate", "fuse-lidar", "eval-tracks", "train", "evaluate", "bench",
-            "models"} <= set(main.commands)
-    assert "herd" in main.commands["simulate"].commands
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def test_package_hash_covers_every_source_file(tmp_path):
-    import shutil
+def _command_paths(group: click.Group, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    """Every command of `group` as its words (`("simulate", "herd")`), subgroups walked."""
+    out = []
+    for name, cmd in sorted(group.commands.items()):
+        out += _command_paths(cmd, (*prefix, name)) if isinstance(cmd, click.Group) else [(*prefix, name)]
+    return out
 
-    from trajkit.eval import benchmark
 
-    copy = tmp_path / "trajkit"
-    shutil.copytree(benchmark.PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    base = benchmark.package_hash(copy)
-    for rel in ("models/kernels/grouped.py", "models/kernels/fused_rollout.cpp", "models/kernels/fused_math.h",
-                "models/gaussian.py",
-                "table/windows.py", "table/batch.py", "models/training.py"):
-        f = copy / rel
-        old = f.read_bytes()
-        f.write_bytes(old + b"\n")
-        assert benchmark.package_hash.__wrapped__(copy) != base, rel
-        f.write_bytes(old)
-    assert benchmark.package_hash.__wrapped__(copy) == base
+def _shown_commands() -> list[tuple[str, str, list[str]]]:
+    """(file, line, the words after `trajkit`) of each command line in the code blocks of README.md and docs/."""
+    shown = []
+    for f in DOCS:
+        inside = False
+        for line in f.read_text().splitlines():
+            if line.lstrip().startswith("```"):
+                inside = not inside
+            elif inside and (m := re.match(r"\s*(?:\$\s*)?(?:\S.*\s-m\s+)?trajkit\s+([a-z].*)", line)):
+                shown.append((f.name, line, m.group(1).split()))
+    return shown
+
+
+def test_every_command_is_documented_and_every_documented_command_exists():
+    """Derived from the CLI itself, not a list typed here: every command of the `trajkit` group (subgroups walked)
+    is named as `trajkit <command>` in README.md or docs/ and its --help runs; every `trajkit ...` line of their
+    code blocks names a registered command (guards against a section of the CLI going missing in a merge, and
+    against docs showing a command that no longer exists)."""
+    paths = _command_paths(main)
+    assert ("train",) in paths and ("simulate", "herd") in paths and len(paths) >= 15  # the walk found the CLI
+    text = "\n".join(f.read_text() for f in DOCS)
+    for words in paths:
+        *head, last = words
+        # `trajkit campaign run/status` names both subcommands
+        pat = (r"trajkit\s+" + "".join(re.escape(w) + r"\s+" for w in head)
+               + rf"(?:[a-z0-9-]+/)*{re.escape(last)}(?![a-z0-9-])")
+        assert re.search(pat, text), f"`trajkit {' '.join(words)}` is not documented in README.md or docs/"
+        r = _run(*words, "--help")
+        assert r.exit_code == 0 and "Usage:" in r.output, (words, r.output)
+    shown = _shown_commands()
+    assert len(shown) >= 20  # the README's examples were found
+    for name, line, words in shown:
+        cmd = main.commands.get(words[0])
+        assert cmd is not None, f"{name}: `{line.strip()}` names no command"
+        if isinstance(cmd, click.Group):
+            assert len(words) > 1 and words[1] in cmd.commands, f"{name}: `{line.strip()}` names no subcommand"
 
 
 def test_bench_cache_is_not_reused_by_other_code(data, tmp_path, monkeypatch):
@@ -186,7 +224,7 @@ def test_bench_cache_is_not_reused_by_other_code(data, tmp_path, monkeypatch):
         return [t["cached"] for t in json.loads((tmp_path / "table1.json").read_text())["timings"]]
 
     assert cached() == [False] and cached() == [True]
-    monkeypatch.setattr(benchmark, "package_hash", lambda: "other code")
+    monkeypatch.setattr(benchmark, "model_code_hash", lambda module: "other code")
     assert cached() == [False]
 
 

@@ -4,8 +4,10 @@ results out as the paper's Table 1 (one row per model; ADE/FDE per dataset and h
 where the data has a controlled agent and, for leave-one-out, the per-group table beside the published figures.
 
 Trained models are cached under `<cache>/<name>-p<pred>-<key>/`, where the key hashes the model's name, its config,
-the training settings, the window spec, the SHA-256 of the data files and of the source of the model's module and of
-trajkit.models.training, so a change of any of them (code included) retrains. A pretrained name in --models
+the training settings, the window spec, the SHA-256 of the data files and of the code the model trains with (its
+module and the training loop, windows and splits, with everything they import from trajkit, without comments and
+docstrings: trajkit.core.provenance.code_hash), so a change that can alter the weights retrains and a docstring
+edit does not. A pretrained name in --models
 (`rrnn_vel@citr_h12`, trajkit.models.pretrained) is scored as shipped, never trained, at its own horizon only.
 """
 
@@ -24,6 +26,7 @@ import pandas as pd
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, json_safe, write_texts
+from trajkit.core.provenance import code_hash
 from trajkit.eval import metrics, protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
@@ -120,27 +123,22 @@ def parse_horizons(spec: str, any_length: bool = False) -> list[int]:
     return hs
 
 
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
-"""The installed trajkit package folder."""
+TRAINING_MODULES = ("trajkit.models.training", "trajkit.table.windows", "trajkit.eval.protocols")
+"""Modules whose code, beside the model's own, decides a cached model's weights: the training loop, the windows and
+the protocols' splits (trajkit.core.provenance.code_hash follows their imports)."""
 
 
 @functools.cache
-def package_hash(root: Path = PACKAGE_ROOT) -> str:
-    """SHA-256 of every source file of the package under `root` (Python modules, the C++ kernel and header), with paths:
-    whatever a model's training can reach (cells, kernels, losses, windows, batches) is in the cache key, so a
-    cached model trained by other code is never reused."""
-    h = hashlib.sha256()
-    sources = (p for p in Path(root).rglob("*") if p.suffix in (".py", ".cpp", ".h") and "__pycache__" not in p.parts)
-    for f in sorted(sources):
-        h.update(f.relative_to(root).as_posix().encode() + b"\0")
-        h.update(f.read_bytes())
-    return h.hexdigest()
+def model_code_hash(module: str) -> str:
+    """The hash of the code a model defined in `module` trains with (its module's import closure and
+    TRAINING_MODULES', without comments and docstrings): the cache key's code part."""
+    return code_hash((module, *TRAINING_MODULES))
 
 
 def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], spec: dict[str, Any],
               data_hash: str, code: str = "") -> str:
     """Hash of everything that determines a trained model: its name, resolved config, training settings, window
-    spec, the tables' content hash and the package's code hash."""
+    spec, the tables' content hash and the hash of the code it trains with (model_code_hash)."""
     blob = json.dumps({"name": name, "model": model_cfg, "train": train_cfg, "spec": spec, "data": data_hash,
                        "code": code}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -169,7 +167,8 @@ def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Pat
     resolved = check_config(name, cls.default_config, sections["model"], types=cls.config_types)
     # the paper protocol trains on the folds protocol's windows with the same settings: the same models
     split_id = {**spec, "protocol": "folds" if cfg.protocol == "paper" else cfg.protocol, "held_out": fold.name}
-    key = cache_key(name, resolved, tcfg.identity(), split_id, splits.train.data_hash, package_hash())
+    key = cache_key(name, resolved, tcfg.identity(), split_id, splits.train.data_hash,
+                    model_code_hash(cls.__module__))
     held = f"-{fold.name.lower()}" if fold.name else ""
     target = cache / f"{name}-o{spec['obs_len']}p{spec['pred_len']}{held}-{key}"
     info: dict[str, Any] = {"model": name, "horizon": spec["pred_len"], "obs": spec["obs_len"],
