@@ -241,7 +241,7 @@ def test_ddp_device_and_timeout_settings(setup, monkeypatch):
         monkeypatch.setenv(name, value)
     if not torch.cuda.is_available():  # checked before joining: no rank waits for this one
         r = CliRunner().invoke(main, [*_args(d, d / "gpu"), "--ddp", "--device", "cuda"])
-        assert r.exit_code == 2 and "CUDA is not available" in r.output, r.output
+        assert r.exit_code == 2 and "no CUDA device is available" in r.output, r.output
     monkeypatch.setenv("RANK", "1")
     with pytest.raises(TrajkitError, match="RANK=1 is not in 0..WORLD_SIZE-1"):
         ddp.environment()

@@ -14,6 +14,7 @@ from trajkit.eval.evaluation import evaluate_model, markdown_table, summarise
 from trajkit.eval.metrics import PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.models import ddp as ddp_group
 from trajkit.models import pretrained, registry
+from trajkit.models.device import check_device
 from trajkit.models.distributed import Group
 from trajkit.models.training import train_config_for
 from trajkit.table.lazy import DEFAULT_BUFFER_ROWS, load_lazy_windows
@@ -130,7 +131,7 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
     weights: trajkit.models.pretrained; `horizon` (obs, pred) for the last) onto `device`, evaluate it on a split of
     `data` with the robot future `robot_future` (trajkit.eval.robot_futures) and the robot collision distance
     `robot_radius`; return Markdown (evaluation.json records the model's kind and the robot future)."""
-
+    check_device(device)  # (also for a model without weights to move: an unknown device is the same error)
     source = pretrained.resolve(model_dir)
     model = pretrained.load(model_dir, horizon)
     if hasattr(model, "to"):

@@ -31,6 +31,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, write_report
 from trajkit.core.progress import progress
+from trajkit.core.ranges import check_range
 from trajkit.eval.plan import SPEED_RANGE, CostWeights, arcs, lattice, score_paths
 from trajkit.models.base import TrajectoryModel
 from trajkit.sim.counterfactual import HerdReplay, follow
@@ -62,16 +63,13 @@ class LoopSettings:
 
     def check(self) -> None:
         """Refuse settings that cannot run (a TrajkitError naming the option)."""
-        if not 2 <= self.cows <= 500:
-            raise TrajkitError(f"--cows must be in 2..500, got {self.cows}")
-        if not (math.isfinite(self.max_s) and self.max_s > 0):
-            raise TrajkitError(f"--max-s must be > 0 seconds, got {self.max_s}")
-        if not (math.isfinite(self.replan_s) and self.replan_s >= 1.0 / GRID_HZ):
+        check_range("loop_cows", self.cows)
+        check_range("max_s", self.max_s)
+        check_range("replan_s", self.replan_s)
+        if self.replan_s < 1.0 / GRID_HZ:  # (the grid rate is the table's: a finer rule than the option's range)
             raise TrajkitError(f"--replan-s must be at least one grid step ({1 / GRID_HZ:.3f} s), got {self.replan_s}")
-        if not (math.isfinite(self.lookahead_s) and self.lookahead_s >= 0):
-            raise TrajkitError(f"--lookahead-s must be >= 0 seconds, got {self.lookahead_s}")
-        if self.via_headings < 0 or not (math.isfinite(self.via_m) and self.via_m > 0):
-            raise TrajkitError(f"--via-headings must be >= 0 and --via-m > 0, got {self.via_headings} and {self.via_m}")
+        for name in ("lookahead_s", "via_headings", "via_m", "safety_weight", "crowding_weight"):
+            check_range(name, getattr(self, name))
         if not (math.isfinite(self.approach_m) and self.approach_m > 0):
             raise TrajkitError(f"approach_m must be > 0, got {self.approach_m}")
         CostWeights(safety=self.safety_weight, crowding=self.crowding_weight).check()
@@ -263,8 +261,7 @@ def run_plan_loop(model_dirs: list[str], episodes: int, out: str | Path, setting
     """`trajkit plan-loop`: `straight` and a planner per model, `episodes` episodes each; report.md, report.json
     and episode.png (episode 0 under every policy) written as one unit."""
     s = settings or LoopSettings()
-    if episodes < 1:
-        raise TrajkitError(f"--episodes must be at least 1, got {episodes}")
+    check_range("episodes", episodes)
     s.check()
     check_writable(out)
     models = model_labels(model_dirs, precision)

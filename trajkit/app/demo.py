@@ -11,7 +11,8 @@ import click
 import numpy as np
 
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import write_text_atomic
+from trajkit.core.io import check_writable, write_text_atomic
+from trajkit.core.ranges import check_range
 from trajkit.eval.benchmark import BenchConfig, parse_horizons, run_bench
 from trajkit.eval.respond import run_respond
 from trajkit.models import registry
@@ -40,12 +41,16 @@ def busiest_time(table: TrackTable, obs_len: int, pred_len: int, hz: float) -> f
 
 
 def run_demo(out: str | Path, cows: int, duration: float, seed: int, horizons: str) -> None:
-    """The five steps, each announced; ends with a line naming the outputs."""
-    root = Path(out)
+    """The five steps, each announced; ends with a line naming the outputs. The settings and --out are checked
+    before the first step, so a mistake stops it at once and writes nothing."""
+    herd = HerdConfig(n_cows=cows, duration_s=duration, seed=check_range("seed", seed))
+    herd.check()
+    chosen = parse_horizons(horizons)
+    root = check_writable(out)
     t_start = time.perf_counter()
     bag = root / "herd.bag"
     click.echo(f"[1/5] simulating {cows} cows around a robot for {duration:g} s (16-beam LiDAR, camera, odometry)")
-    simulate_herd(HerdConfig(n_cows=cows, duration_s=duration, seed=seed), bag)
+    simulate_herd(herd, bag)
     click.echo(f"[2/5] trajkit fuse-lidar --bag {bag}")
     res, paths = fuse_lidar(bag, root / "table")
     click.echo(f"      {res.n_scans} scans -> {paths['table']}")
@@ -55,7 +60,7 @@ def run_demo(out: str | Path, cows: int, duration: float, seed: int, horizons: s
     click.echo(f"[3/5] tracks vs simulator truth: MOTA {m['MOTA']:.3f}, IDF1 {m['IDF1']:.3f}, "
                f"RMSE {m['RMSE m']:.3f} m")
     click.echo("[4/5] trajkit bench --models all --quick")
-    rep = run_bench(BenchConfig(data=str(root / "table"), models=registry.names(), horizons=parse_horizons(horizons),
+    rep = run_bench(BenchConfig(data=str(root / "table"), models=registry.names(), horizons=chosen,
                                 quick=True, out=str(root / "bench")))
     click.echo(rep["markdown"])
     info = next((t for t in rep["timings"] if t["model"] == RESPOND_MODEL), None)

@@ -22,6 +22,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files, write_report
 from trajkit.core.progress import progress
+from trajkit.core.ranges import check_range
 from trajkit.eval.counterfactual import StartScore, predict_means, score_start, summarise_starts
 from trajkit.eval.plan import SPEED_RANGE, arcs
 from trajkit.eval.respond import load_model
@@ -109,8 +110,7 @@ def make_start(sc: CfScenario, m: int, obs_len: int, pred_len: int) -> Start:
 
 def start_paths(start: Start, n: int, pred_len: int) -> dict[str, np.ndarray]:
     """`n` robot paths [pred_len, 2] from the start's robot state: FAMILY_ORDER first, then seeded random arcs."""
-    if n < 3:
-        raise TrajkitError(f"--paths must be at least 3 (the reference and two to rank), got {n}")
+    check_range("n_paths", n)
     vel = (start.robot[-1] - start.robot[-2]) * GRID_HZ
     state = RobotState(position=start.robot[-1], velocity=vel, recorded=start.actual)
     out = {name: family_path(name, state, pred_len, GRID_HZ, TURN_DEG) for name in FAMILY_ORDER[:n]}
@@ -233,10 +233,8 @@ def run_eval_response(model_dirs: list[str], scenario_name: str, n_paths: int, n
                       precision: str = "float32") -> dict[str, Any]:
     """`trajkit eval-response`: load the models (one horizon for all), evaluate, publish report.md, report.json
     and disturbance.png in `out` as one unit; return the report."""
-    if n_starts < 1:
-        raise TrajkitError(f"--starts must be at least 1, got {n_starts}")
-    if n_paths < 3:
-        raise TrajkitError(f"--paths must be at least 3 (the reference and two to rank), got {n_paths}")
+    check_range("n_starts", n_starts)
+    check_range("n_paths", n_paths)
     sc = scenario(scenario_name)
     check_writable(out)
     models = model_labels(model_dirs, precision)
@@ -289,10 +287,8 @@ def disturbance_figure(scores: dict[str, list[StartScore]], sc: CfScenario, pred
 
 def check_training_seeds(seeds: int, first_seed: int) -> None:
     """Refuse a seed range a truth table cannot have: none, negative, or reaching the held-out starts' seeds."""
-    if seeds < 1:
-        raise TrajkitError(f"--seeds must be at least 1, got {seeds}")
-    if first_seed < 0:
-        raise TrajkitError(f"--first-seed must be >= 0, got {first_seed}")
+    check_range("seeds", seeds)
+    check_range("first_seed", first_seed)
     if first_seed + seeds > HELD_OUT_SEED:
         raise TrajkitError(f"training seeds must stay below {HELD_OUT_SEED} (the held-out starts' seeds)")
 

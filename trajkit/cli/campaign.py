@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import main
+from trajkit.cli.base import main, ranged
 
 
 @main.group()
@@ -14,7 +14,7 @@ def campaign() -> None:
 
 @campaign.command("run")
 @click.argument("campaign_file", type=click.Path(path_type=str))
-@click.option("--max-runs", type=click.IntRange(min=1), default=None, help="Stop after this many runs.")
+@click.option("--max-runs", type=ranged("max_runs"), default=None, help="Stop after this many runs.")
 @click.option("--only", default=None, help="Only the runs whose id (model@dataset_hH_fF_sS) contains this.")
 def campaign_run(campaign_file: str, max_runs: int | None, only: str | None) -> None:
     """Train and score every run not yet done, in order, resuming a stopped run from its last checkpoint."""

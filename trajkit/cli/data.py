@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import _csv_list, _executor_options, main, simulate
+from trajkit.cli.base import _csv_list, _executor_options, main, ranged, simulate
 
 
 @main.command("run")
@@ -50,9 +50,9 @@ def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bo
 # --- demo -------------------------------------------------------------------------------------------------------
 @main.command("demo")
 @click.option("--out", default="out/demo", show_default=True, type=click.Path(file_okay=False))
-@click.option("--cows", default=40, show_default=True, help="cows in the simulated herd")
-@click.option("--duration", default=40.0, show_default=True, help="seconds to simulate")
-@click.option("--seed", default=0, show_default=True)
+@click.option("--cows", type=ranged("cows"), default=40, show_default=True, help="cows in the simulated herd")
+@click.option("--duration", type=ranged("duration"), default=40.0, show_default=True, help="seconds to simulate")
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True)
 @click.option("--horizons", default="12", show_default=True,
               help="prediction horizons for Table 1 (8,12,20: the paper's three, three times as long)")
 def demo_cmd(out: str, cows: int, duration: float, seed: int, horizons: str) -> None:
@@ -69,21 +69,27 @@ def demo_cmd(out: str, cows: int, duration: float, seed: int, horizons: str) -> 
 
 @simulate.command("herd")
 @click.option("--out", "out", required=True, type=click.Path(), help="bag to write (.bag for ROS1, a folder for ROS2)")
-@click.option("--cows", default=40, show_default=True, help="number of cows (20-150 typical)")
-@click.option("--duration", default=120.0, show_default=True, help="seconds to simulate")
-@click.option("--seed", default=0, show_default=True)
+@click.option("--cows", type=ranged("cows"), default=40, show_default=True, help="number of cows (20-150 typical)")
+@click.option("--duration", type=ranged("duration"), default=120.0, show_default=True, help="seconds to simulate")
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True)
 @click.option("--beams", default=16, show_default=True, type=click.Choice(["16", "32"]), help="LiDAR beams")
 @click.option("--format", "fmt", default="ros1", show_default=True, type=click.Choice(["ros1", "ros2"]))
 @click.option("--storage", default="mcap", show_default=True, type=click.Choice(["mcap", "sqlite3"]),
-              help="ROS2 storage plugin")
+              help="ROS2 storage plugin (--format ros2 only)")
 @click.option("--response", default="point_of_balance", show_default=True,
               help="cow response model (point_of_balance, flight_zone, none)")
-@click.option("--response-strength", default=1.0, show_default=True, type=float,
+@click.option("--response-strength", default=1.0, show_default=True, type=ranged("response_strength"),
               help="scales the response to the robot (0 = the herd ignores it)")
 def simulate_herd_cmd(out: str, cows: int, duration: float, seed: int, beams: str, fmt: str, storage: str,
                       response: str, response_strength: float) -> None:
     """Simulate a herd around a driving robot and record LiDAR, camera detections, odometry, tf and truth."""
+    from click.core import ParameterSource
+
+    from trajkit.core.errors import TrajkitError
     from trajkit.sim.herd import HerdConfig, simulate_herd
+
+    if fmt == "ros1" and click.get_current_context().get_parameter_source("storage") != ParameterSource.DEFAULT:
+        raise TrajkitError("--storage is for ROS2 bags (--format ros2); a ROS1 .bag has no storage plugin")
 
     cfg = HerdConfig(n_cows=cows, duration_s=duration, seed=seed, beams=int(beams), response=response,
                      response_strength=response_strength)
@@ -134,8 +140,9 @@ def fuse_lidar_cmd(bags: tuple[str, ...], bag_dir: str | None, out: str, spec: s
 @click.option("--bag", required=True, type=click.Path(), help="the simulated bag (with /truth topics)")
 @click.option("--tracks", "tracks", required=True, type=click.Path(), help="the fuse-lidar output folder")
 @click.option("--spec", default=None, type=click.Path(), help="pipeline spec (default pipelines/arath.toml)")
-@click.option("--match", "match_m", default=1.0, show_default=True, help="match distance (m)")
-@click.option("--min-returns", default=10, show_default=True,
+@click.option("--match", "match_m", type=ranged("match_m"), default=1.0, show_default=True,
+              help="match distance (m)")
+@click.option("--min-returns", type=ranged("min_returns"), default=10, show_default=True,
               help="true cows with fewer LiDAR returns in a scan are don't-care there (0: all cows count)")
 @click.option("--report", default=None, type=click.Path(), help="also write the metrics as a Markdown table here")
 def eval_tracks_cmd(bag: str, tracks: str, spec: str | None, match_m: float, min_returns: int,

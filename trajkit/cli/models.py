@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import MODEL_HELP, main
+from trajkit.cli.base import DEVICE, MODEL_HELP, main, ranged
 from trajkit.core.errors import TrajkitError
 
 SELECT_CHOICES = ("val_loss", "rollout_ade", "rollout_fde", "rollout_nll")
@@ -15,22 +15,23 @@ and every command would then pay for importing it; tests/test_rollout_val.py hol
 @main.command("train")
 @click.option("--model", "model_name", required=True, help="Registered model name (see `trajkit models`).")
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder written by `trajkit run`.")
-@click.option("--obs", "obs_len", type=int, default=12, show_default=True, help="Observed grid steps.")
-@click.option("--pred", "pred_len", type=int, default=8, show_default=True, help="Predicted grid steps.")
+@click.option("--obs", "obs_len", type=ranged("obs"), default=12, show_default=True, help="Observed grid steps.")
+@click.option("--pred", "pred_len", type=ranged("pred"), default=8, show_default=True, help="Predicted grid steps.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for the model, checkpoint, log.")
 @click.option("--config", "config_path", type=click.Path(path_type=str), default=None,
               help="Zoo config TOML (default zoo/<model>.toml).")
-@click.option("--epochs", type=int, default=None, help="Override [train] epochs.")
-@click.option("--batch-size", type=int, default=None, help="Override [train] batch_size.")
-@click.option("--max-train-windows", type=int, default=None, help="Train on at most this many windows (seeded).")
-@click.option("--max-val-windows", type=click.IntRange(min=1), default=None,
+@click.option("--epochs", type=ranged("epochs"), default=None, help="Override [train] epochs.")
+@click.option("--batch-size", type=ranged("batch_size"), default=None, help="Override [train] batch_size.")
+@click.option("--max-train-windows", type=ranged("max_train_windows"), default=None,
+              help="Train on at most this many windows (seeded).")
+@click.option("--max-val-windows", type=ranged("max_val_windows"), default=None,
               help="Override [train] max_val_windows: validate on at most this many windows (seeded).")
 @click.option("--select", type=click.Choice(list(SELECT_CHOICES)), default=None,
               help="Override [train] select: the validation metric that keeps the checkpoint (val_loss: "
                    "teacher-forced; rollout_*: the mean-feedback roll-out, as `trajkit evaluate` scores it).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
-@click.option("--workers", type=click.IntRange(min=1), default=None,
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True)
+@click.option("--device", type=DEVICE, default="cpu", show_default=True, help="cpu, cuda or cuda:N.")
+@click.option("--workers", type=ranged("workers"), default=None,
               help="Override [train] workers: processes training data-parallel on the CPU, one thread each (e.g. "
                    "the number of cores); the same curve as one process up to float summation order.")
 @click.option("--resume", is_flag=True, help="Continue from --out/checkpoint.pt.")
@@ -40,7 +41,7 @@ and every command would then pay for importing it; tests/test_rollout_val.py hol
 @click.option("--lazy", is_flag=True,
               help="Keep the table on disk: index it in one streaming pass, read scenes a buffer at a time (tables "
                    "larger than memory; batches shuffled within a buffer of scenes, docs/scaling.md).")
-@click.option("--buffer-rows", type=click.IntRange(min=1), default=None,
+@click.option("--buffer-rows", type=ranged("buffer_rows"), default=None,
               help="With --lazy: rows of scenes held at once (default 2,000,000, about 80 MB).")
 def train_cmd(model_name: str, data: str, obs_len: int, pred_len: int, out: str, config_path: str | None,
               epochs: int | None, batch_size: int | None, max_train_windows: int | None,
@@ -72,21 +73,23 @@ ROBOT_RADIUS_HELP = "Metres: a predicted agent within this distance of the robot
 @click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True,
               help="test, val, train: the training splits (windows inside the folds); all: every window of the "
                    "table, across fold boundaries (a model that never saw it).")
-@click.option("--obs", "obs_len", type=click.IntRange(min=2), default=None,
+@click.option("--obs", "obs_len", type=ranged("obs"), default=None,
               help="Observed steps of a model loaded by name without weights (ctrv; default 20).")
-@click.option("--pred", "pred_len", type=click.IntRange(min=1), default=None,
+@click.option("--pred", "pred_len", type=ranged("pred"), default=None,
               help="Predicted steps of a model loaded by name without weights (ctrv; default 12).")
-@click.option("--k", type=int, default=20, show_default=True,
+@click.option("--k", type=ranged("k"), default=20, show_default=True,
               help="Samples of a generative model (its ADE/FDE their mean, minADE/minFDE their best); a deterministic "
                    "model is scored on its one prediction.")
-@click.option("--max-windows", type=int, default=None, help="Evaluate at most this many windows (seeded).")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--max-windows", type=ranged("max_windows"), default=None,
+              help="Evaluate at most this many windows (seeded).")
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True,
               help="Seed of the window subsample (--max-windows) and of the samples.")
 @click.option("--out", type=click.Path(path_type=str), default=None, help="Also write evaluation.{md,csv,json} here.")
-@click.option("--device", default="cpu", show_default=True, help="Where the model predicts (cpu, cuda).")
+@click.option("--device", type=DEVICE, default="cpu", show_default=True,
+              help="Where the model predicts (cpu, cuda, cuda:N).")
 @click.option("--robot-future", type=click.Choice(ROBOT_FUTURES), default="actual", show_default=True,
               help=ROBOT_FUTURE_HELP)
-@click.option("--robot-radius", type=float, default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
+@click.option("--robot-radius", type=ranged("robot_radius"), default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
 def evaluate_cmd(model_dir: str, data: str, split: str, obs_len: int | None, pred_len: int | None, k: int,
                  max_windows: int | None, seed: int, out: str | None, device: str, robot_future: str,
                  robot_radius: float) -> None:
@@ -110,7 +113,8 @@ def evaluate_cmd(model_dir: str, data: str, split: str, obs_len: int | None, pre
 @click.option("--horizons", "--pred", "horizons", default="8,12,20", show_default=True,
               help="Prediction horizons (grid steps), separated by commas; without --obs each must be one of the "
                    "paper's (8, 12, 20), observed for 12, 20, 32 steps.")
-@click.option("--obs", type=int, default=None, help="Observed steps (any horizon then), e.g. --obs 8 --pred 12.")
+@click.option("--obs", type=ranged("obs"), default=None,
+              help="Observed steps (any horizon then), e.g. --obs 8 --pred 12.")
 @click.option("--protocol", type=click.Choice(["folds", "leave-one-out", "paper"]), default="folds", show_default=True,
               help="folds: test on each table's test fold (the paper's split); paper: folds with the paper's "
                    "training settings (each zoo config's [train] as is: 100 epochs for the paper rows) and k >= 1 "
@@ -119,23 +123,24 @@ def evaluate_cmd(model_dir: str, data: str, split: str, obs_len: int | None, pre
 @click.option("--quick", is_flag=True, help="Small preset CI can afford (seconds per model); still trains for real.")
 @click.option("--out", default="out/bench", show_default=True, type=click.Path(path_type=str))
 @click.option("--cache", default=None, type=click.Path(path_type=str), help="Trained-model cache (default OUT/models).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="cpu", show_default=True)
-@click.option("--epochs", type=int, default=None, help="Override every model's training epochs.")
-@click.option("--max-train-windows", type=int, default=None, help="Override every model's training-window cap.")
-@click.option("--max-val-windows", type=click.IntRange(min=1), default=None,
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True)
+@click.option("--device", type=DEVICE, default="cpu", show_default=True, help="cpu, cuda or cuda:N.")
+@click.option("--epochs", type=ranged("epochs"), default=None, help="Override every model's training epochs.")
+@click.option("--max-train-windows", type=ranged("max_train_windows"), default=None,
+              help="Override every model's training-window cap.")
+@click.option("--max-val-windows", type=ranged("max_val_windows"), default=None,
               help="Override every model's validation-window cap (a seeded draw).")
-@click.option("--max-test-windows", type=click.IntRange(min=1), default=None,
+@click.option("--max-test-windows", type=ranged("max_test_windows"), default=None,
               help="Score a seeded draw of at most this many test windows per horizon (default: all; --quick: 128).")
-@click.option("--k", type=click.IntRange(min=0), default=20, show_default=True,
+@click.option("--k", type=ranged("k"), default=20, show_default=True,
               help="Sampled roll-outs per window of a generative model: its ADE/FDE are their mean, minADE/minFDE "
                    "their best (0: no sampling; tables then lead with the mean-feedback ADE/FDE). A deterministic "
                    "model is scored on its one prediction whatever k is.")
-@click.option("--workers", type=click.IntRange(min=1), default=None,
+@click.option("--workers", type=ranged("workers"), default=None,
               help="Train every model data-parallel over this many local processes (default: each config's, 1).")
 @click.option("--robot-future", type=click.Choice(ROBOT_FUTURES), default="actual", show_default=True,
               help=ROBOT_FUTURE_HELP)
-@click.option("--robot-radius", type=float, default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
+@click.option("--robot-radius", type=ranged("robot_radius"), default=0.5, show_default=True, help=ROBOT_RADIUS_HELP)
 def bench_cmd(models_spec: str, data: str, horizons: str, obs: int | None, protocol: str, quick: bool, out: str,
               cache: str | None, seed: int, device: str, epochs: int | None, max_train_windows: int | None,
               max_val_windows: int | None, max_test_windows: int | None, k: int, workers: int | None,
@@ -181,7 +186,7 @@ def table1_cmd(runs: tuple[str, ...], out: str | None) -> None:
     from trajkit.eval.table1_merge import load_report, merged_markdown
 
     reports = [load_report(r) for r in runs]
-    if out and any(Path(out).resolve() == Path(rep["_path"]).resolve() for rep in reports):
+    if out and any(Path(out).resolve() == rep.path.resolve() for rep in reports):
         raise TrajkitError(f"--out {out} is one of the bench reports read; write the table elsewhere")
     md = merged_markdown(reports)
     if out:
@@ -218,7 +223,7 @@ def models_cmd(list_pretrained: bool) -> None:
 @click.option("--half", is_flag=True,
               help="Store the weights in float16: measured on the run's test split, refused unless ADE and FDE change "
                    "by under 1 mm; the change goes on the card.")
-@click.option("--max-windows", type=click.IntRange(min=1), default=None,
+@click.option("--max-windows", type=ranged("max_windows"), default=None,
               help="With --half: measure on at most this many test windows (seeded; default all).")
 @click.option("--root", type=click.Path(path_type=str), default=None,
               help="Pretrained folder (default: $TRAJKIT_PRETRAINED, else the package's zoo/pretrained/).")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import MODEL_HELP, _csv_list, _precision_option, main, simulate
+from trajkit.cli.base import MODEL_HELP, _csv_list, _precision_option, main, ranged, simulate
 
 
 @main.command("respond")
@@ -13,19 +13,19 @@ from trajkit.cli.base import MODEL_HELP, _csv_list, _precision_option, main, sim
               help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
 @click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
-@click.option("--at", "at", required=True, type=float, help="Time (s, t = frame / grid rate): the window whose last "
-              "observed step is nearest it is shown.")
+@click.option("--at", "at", required=True, type=ranged("at"),
+              help="Time (s, t = frame / grid rate): the window whose last observed step is nearest it is shown.")
 @click.option("--paths", default="actual,keep,left,right,stop", show_default=True,
               help="Robot paths, separated by commas: actual, keep, left, right, stop, faster, slower, or a path of "
                    "--paths-file.")
 @click.option("--paths-file", type=click.Path(path_type=str), default=None,
               help="CSV with columns path,step,x,y (step 1..pred_len, world metres); its paths are added.")
-@click.option("--k", type=click.IntRange(min=0), default=20, show_default=True, help="Samples per path (0: none).")
-@click.option("--turn-deg", type=float, default=30.0, show_default=True,
+@click.option("--k", type=ranged("k"), default=20, show_default=True, help="Samples per path (0: none).")
+@click.option("--turn-deg", type=ranged("turn_deg"), default=30.0, show_default=True,
               help="Heading change of left/right over the horizon (degrees).")
 @click.option("--root", type=click.Path(path_type=str), default=None,
               help="The dataset's raw folder, for its reference image (default: $TRAJKIT_DATA/<dataset>).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the samples.")
+@click.option("--seed", type=ranged("seed"), default=0, show_default=True, help="Seed of the samples.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for response.{png,svg,json,parquet}")
 def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, paths_file: str | None, k: int,
                 turn_deg: float, root: str | None, seed: int, out: str, precision: str) -> None:
@@ -43,12 +43,16 @@ def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, pa
               help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
 @click.option("--scene", required=True, help="Scene name (or dataset/scene) with a controlled agent.")
-@click.option("--at", "at", required=True, type=float, help="Time (s): the window whose last observed step is nearest.")
+@click.option("--at", "at", required=True, type=ranged("at"),
+              help="Time (s): the window whose last observed step is nearest.")
 @click.option("--goal", required=True, help="The robot's goal X,Y in world metres.")
-@click.option("--turn-rates", type=int, default=8, show_default=True, help="Turn rates of the lattice.")
-@click.option("--speeds", type=int, default=8, show_default=True, help="Speeds of the lattice.")
-@click.option("--max-turn-deg", type=float, default=60.0, show_default=True, help="Largest turn rate (deg/s).")
-@click.option("--safety-m", type=float, default=1.5, show_default=True, help="Safety radius around the agents (m).")
+@click.option("--turn-rates", type=ranged("turn_rates"), default=8, show_default=True,
+              help="Turn rates of the lattice.")
+@click.option("--speeds", type=ranged("speeds"), default=8, show_default=True, help="Speeds of the lattice.")
+@click.option("--max-turn-deg", type=ranged("max_turn_deg"), default=60.0, show_default=True,
+              help="Largest turn rate (deg/s).")
+@click.option("--safety-m", type=ranged("safety_m"), default=1.5, show_default=True,
+              help="Safety radius around the agents (m).")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for plan.png and plan.json.")
 def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_rates: int, speeds: int,
              max_turn_deg: float, safety_m: float, out: str, precision: str) -> None:
@@ -62,10 +66,12 @@ def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_r
 
 @simulate.command("herd-truth")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Table folder (herd_truth.parquet).")
-@click.option("--cows", default=40, show_default=True, help="Cows per world.")
-@click.option("--seeds", default=20, show_default=True, help="Worlds (scenes), seeds FIRST-SEED.. each.")
-@click.option("--first-seed", default=0, show_default=True, help="Seed of the first world (< 10000).")
-@click.option("--duration", default=120.0, show_default=True, help="Seconds per world.")
+@click.option("--cows", type=ranged("cows"), default=40, show_default=True, help="Cows per world.")
+@click.option("--seeds", type=ranged("seeds"), default=20, show_default=True,
+              help="Worlds (scenes), seeds FIRST-SEED.. each.")
+@click.option("--first-seed", type=ranged("first_seed"), default=0, show_default=True,
+              help="Seed of the first world (< 10000).")
+@click.option("--duration", type=ranged("duration"), default=120.0, show_default=True, help="Seconds per world.")
 @click.option("--response", default=None, help="Response model (default: the simulator's).")
 @click.option("--routes", default="waypoints", show_default=True,
               help="The robot's route: waypoints (a random loop of 12 points) or manoeuvres (stops, turns and speed "
@@ -81,9 +87,12 @@ def herd_truth_cmd(out: str, cows: int, seeds: int, first_seed: int, duration: f
 
 @simulate.command("planted-truth")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Table folder (planted_truth.parquet).")
-@click.option("--seeds", default=20, show_default=True, help="Worlds (scenes), seeds FIRST-SEED.. each.")
-@click.option("--first-seed", default=0, show_default=True, help="Seed of the first world (< 10000).")
-@click.option("--duration", default=120.0, show_default=True, help="Seconds per world.")
+@click.option("--seeds", type=ranged("seeds"), default=20, show_default=True,
+              help="Worlds (scenes), seeds FIRST-SEED.. each.")
+@click.option("--first-seed", type=ranged("first_seed"), default=0, show_default=True,
+              help="Seed of the first world (< 10000).")
+@click.option("--duration", type=ranged("planted_duration"), default=120.0, show_default=True,
+              help="Seconds per world.")
 def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) -> None:
     """The planted world's ground truth as a canonical table (trajkit.sim.planted: agents pushed away from the
     robot's next position, the robot on random manoeuvres): the training data of `eval-response --scenario
@@ -101,8 +110,10 @@ def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) ->
 @click.option("--scenario", "scenario_name", default="herd", show_default=True,
               help="herd, herd-small, herd-none, herd-manoeuvres, analytic or planted "
                    "(trajkit.app.response_eval.SCENARIOS).")
-@click.option("--paths", "n_paths", default=10, show_default=True, help="Robot paths per start (>= 3).")
-@click.option("--starts", "n_starts", default=20, show_default=True, help="Held-out start states.")
+@click.option("--paths", "n_paths", type=ranged("n_paths"), default=10, show_default=True,
+              help="Robot paths per start (>= 3).")
+@click.option("--starts", "n_starts", type=ranged("n_starts"), default=20, show_default=True,
+              help="Held-out start states.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for report.md and report.json.")
 def eval_response_cmd(model_dirs: tuple[str, ...], scenario_name: str, n_paths: int, n_starts: int, out: str,
                       precision: str) -> None:
@@ -117,21 +128,23 @@ def eval_response_cmd(model_dirs: tuple[str, ...], scenario_name: str, n_paths: 
 @_precision_option
 @click.option("--model-dir", "--model", "model_dirs", multiple=True, type=click.Path(path_type=str),
               help=MODEL_HELP + " Repeat for several (none: the straight baseline only).")
-@click.option("--episodes", default=10, show_default=True, help="Episodes per policy (held-out herd seeds).")
-@click.option("--cows", default=40, show_default=True, help="Cows in the herd.")
-@click.option("--max-s", default=60.0, show_default=True, help="Time limit per episode (s).")
-@click.option("--replan-s", default=1.0, show_default=True, help="Re-planning period (s).")
-@click.option("--safety-weight", default=1.0, show_default=True,
+@click.option("--episodes", type=ranged("episodes"), default=10, show_default=True,
+              help="Episodes per policy (held-out herd seeds).")
+@click.option("--cows", type=ranged("loop_cows"), default=40, show_default=True, help="Cows in the herd.")
+@click.option("--max-s", type=ranged("max_s"), default=60.0, show_default=True, help="Time limit per episode (s).")
+@click.option("--replan-s", type=ranged("replan_s"), default=1.0, show_default=True, help="Re-planning period (s).")
+@click.option("--safety-weight", type=ranged("safety_weight"), default=1.0, show_default=True,
               help="Cost per metre the closest cow is predicted inside the flight zone.")
-@click.option("--crowding-weight", default=0.0, show_default=True,
+@click.option("--crowding-weight", type=ranged("crowding_weight"), default=0.0, show_default=True,
               help="Cost per metre each cow is predicted inside the flight zone (summed over the cows).")
-@click.option("--lookahead-s", default=5.0, show_default=True,
+@click.option("--lookahead-s", type=ranged("lookahead_s"), default=5.0, show_default=True,
               help="Seconds ahead each candidate arc is scored (cows held at their last predicted position after "
                    "the model's horizon; 0: the horizon only).")
-@click.option("--via-headings", default=0, show_default=True,
+@click.option("--via-headings", type=ranged("via_headings"), default=0, show_default=True,
               help="Also score routes via a waypoint in this many headings (within +-75 deg of the goal's), then "
                    "on to the goal: a way round the herd that no single arc is (0: the arcs only).")
-@click.option("--via-m", default=10.0, show_default=True, help="The waypoints' distance from the robot (m).")
+@click.option("--via-m", type=ranged("via_m"), default=10.0, show_default=True,
+              help="The waypoints' distance from the robot (m).")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for report.{md,json}, episode.png.")
 def plan_loop_cmd(model_dirs: tuple[str, ...], episodes: int, cows: int, max_s: float, replan_s: float,
                   safety_weight: float, crowding_weight: float, lookahead_s: float, via_headings: int, via_m: float,

@@ -11,6 +11,7 @@ import torch
 
 from trajkit.core import markdown
 from trajkit.core.progress import progress
+from trajkit.core.ranges import check_range
 from trajkit.eval import metrics, robot_futures
 from trajkit.models.base import TrajectoryModel, check_rate
 from trajkit.table.schema import AGENT_TYPES
@@ -42,6 +43,8 @@ def evaluate_model(model: TrajectoryModel, windows: WindowSet, k: int = 20, batc
     of `predict` (means fed back). The model predicts with the robot future `robot_future`
     (trajkit.eval.robot_futures); the robot collision compares with the actual one. Seeded: batch i draws with
     seed + i."""
+    check_range("k", k)
+    check_range("batch_size", batch_size)
     check_rate(model, windows.hz, "evaluation windows")
     robot_futures.check_robot_future(robot_future)
     metrics.check_robot_radius(robot_radius)

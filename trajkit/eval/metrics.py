@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import check_range
 
 # the per-agent ADE / FDE / NLL live one layer down, where the training loop's roll-out validation scores with them:
 # one copy, re-exported here for the scorers
@@ -57,9 +57,7 @@ def min_fde(samples: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torc
 
 def check_robot_radius(radius: float) -> float:
     """`radius` (m) if it is a positive distance, else the one-line TrajkitError of --robot-radius."""
-    if not radius > 0:
-        raise TrajkitError(f"--robot-radius must be a positive distance in metres, got {radius:g}")
-    return radius
+    return check_range("robot_radius", radius)
 
 
 def robot_distance(pos_last: torch.Tensor, robot_last: torch.Tensor, robot_present: torch.Tensor) -> torch.Tensor:

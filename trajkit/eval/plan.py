@@ -28,6 +28,7 @@ import torch
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files
+from trajkit.core.ranges import check_range
 from trajkit.eval.respond import Response, Scenario, _robot_state, load_scenario
 from trajkit.eval.respond_paths import RobotState, family_path
 from trajkit.models.base import TrajectoryModel
@@ -76,8 +77,7 @@ class CostWeights:
         for k, v in asdict(self).items():
             if not math.isfinite(v) or v < 0:
                 raise TrajkitError(f"cost weight {k} must be a finite number >= 0, got {v}")
-        if self.safety_m <= 0:
-            raise TrajkitError(f"--safety-m must be > 0 metres, got {self.safety_m}")
+        check_range("safety_m", self.safety_m)
 
 
 def lattice(turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0, ref_speed: float = 1.0
@@ -85,10 +85,9 @@ def lattice(turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0, 
     """The (turn rate rad/s, speed m/s) of each lattice path, [turn_rates * speeds, 2], turn rate major: turn rates
     evenly spaced in [-max, +max] (one count: 0), speeds `ref_speed` times factors evenly spaced in SPEED_RANGE
     (one count: 1)."""
-    if turn_rates < 1 or speeds < 1:
-        raise TrajkitError(f"--turn-rates and --speeds must be at least 1, got {turn_rates} and {speeds}")
-    if not math.isfinite(max_turn_deg_s) or max_turn_deg_s < 0:
-        raise TrajkitError(f"--max-turn-deg must be a finite number >= 0 (deg/s), got {max_turn_deg_s}")
+    check_range("turn_rates", turn_rates)
+    check_range("speeds", speeds)
+    check_range("max_turn_deg", max_turn_deg_s)
     w = math.radians(max_turn_deg_s)
     omegas = np.linspace(-w, w, turn_rates) if turn_rates > 1 else np.zeros(1)
     factors = np.linspace(*SPEED_RANGE, speeds) if speeds > 1 else np.ones(1)

@@ -22,6 +22,7 @@ import torch
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files
+from trajkit.core.ranges import check_range
 from trajkit.eval.respond_paths import FAMILIES, RobotState, candidate_paths, read_paths_file
 from trajkit.models import pretrained
 from trajkit.models.base import TrajectoryModel, check_rate
@@ -367,8 +368,8 @@ def run_respond(model_dir: str | Path, data: str | Path, scene: str, at: float, 
 
     out = check_writable(out)
     names = list(paths if paths is not None else ["actual", "keep", "left", "right", "stop"])
-    if k < 0:
-        raise TrajkitError(f"--k must be at least 0, got {k}")
+    check_range("k", k)
+    check_range("turn_deg", turn_deg)
     sc = load_scenario(model_dir, data, scene, at, names, precision)
     candidates = build_paths(sc, names, paths_file, turn_deg)
     r = predict_responses(sc, candidates, k=k, seed=seed)

@@ -12,6 +12,7 @@ import torch
 
 from trajkit.core.config import check_against_defaults
 from trajkit.core.errors import TrajkitError
+from trajkit.models.device import check_device
 from trajkit.models.gaussian import samples
 from trajkit.models.training import TrainConfig, load_tensors, train_model
 from trajkit.table.batch import Batch, Prediction, require_finite, slice_batch, window_chunks
@@ -258,10 +259,8 @@ class TorchTrajectoryModel(TrajectoryModel):
             self.net.eval()
 
     def to(self, device: str | torch.device) -> TorchTrajectoryModel:
-        """Move the network to `device` ("cpu", "cuda"); refuse cuda when absent."""
-        device = torch.device(device)
-        if device.type == "cuda" and not torch.cuda.is_available():
-            raise TrajkitError("--device cuda asked for, but no CUDA device is available")
+        """Move the network to `device` ("cpu", "cuda"); refuse an unknown or absent one (device.check_device)."""
+        device = check_device(device)
         self.device = device
         self.net.to(device)
         return self

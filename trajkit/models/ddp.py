@@ -28,6 +28,7 @@ import torch
 import torch.distributed as dist
 
 from trajkit.core.errors import TrajkitError
+from trajkit.models.device import check_device, parse_device
 from trajkit.models.distributed import Group, PeerFailed
 
 T = TypeVar("T")
@@ -88,16 +89,12 @@ def timeout() -> timedelta:
 
 def rank_device(device: str, local_rank: int) -> torch.device:
     """This rank's device: the CPU, or with `device` "cuda" the GPU cuda:LOCAL_RANK (one GPU per rank)."""
-    try:
-        dev = torch.device(device)
-    except RuntimeError:
-        raise TrajkitError(f"--device {device!r} is not a torch device (cpu or cuda)") from None
+    dev = parse_device(device)
+    if dev.index is not None and dev.type == "cuda":
+        raise TrajkitError(f"--ddp trains on cpu or cuda (each rank on cuda:LOCAL_RANK), not {device!r}")
+    dev = check_device(dev)
     if dev.type == "cpu":
         return dev
-    if dev.type != "cuda" or dev.index is not None:
-        raise TrajkitError(f"--ddp trains on cpu or cuda (each rank on cuda:LOCAL_RANK), not {device!r}")
-    if not torch.cuda.is_available():
-        raise TrajkitError("--device cuda: CUDA is not available on this machine")
     if local_rank >= torch.cuda.device_count():
         raise TrajkitError(f"--ddp: LOCAL_RANK {local_rank} but this machine has {torch.cuda.device_count()} "
                            "GPU(s): one GPU per rank, so --nproc-per-node at most that")

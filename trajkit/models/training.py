@@ -31,7 +31,9 @@ from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path, ensure_writable_dir, write_text_atomic
 from trajkit.core.progress import progress
+from trajkit.core.ranges import check_range
 from trajkit.models import ddp, distributed, rollout_val
+from trajkit.models.device import check_device, parse_device
 from trajkit.models.rollout_val import DEFAULT_SELECT, Select
 
 if TYPE_CHECKING:
@@ -100,6 +102,22 @@ class TrainConfig:
                   ) -> TrainConfig:
         """A TrainConfig from a dict, typed (trajkit.core.config); a problem is an error naming `source`."""
         return parse(cls, d, source, section)
+
+    def check(self) -> TrainConfig:
+        """Refuse settings no run can train with (trajkit.core.ranges: the same one-line TrajkitError as the
+        command line's options) and a device this machine lacks; returns self."""
+        for name in ("epochs", "batch_size", "patience", "max_train_windows", "max_val_windows",
+                     "max_rollout_windows", "rollout_samples", "workers", "seed"):
+            check_range(name, getattr(self, name))
+        check_range("buffer_rows", self.lazy_buffer_rows)
+        if self.workers > 1 and parse_device(self.device).type != "cpu":
+            raise TrajkitError(f"train config: workers = {self.workers} trains on the CPU's cores; on "
+                               f"{self.device!r} use workers = 1")
+        if self.ddp and self.workers > 1:
+            raise TrajkitError(f"train config: ddp with workers = {self.workers}: under torchrun every process is "
+                               "one rank (torchrun --nproc-per-node sets how many); use workers = 1")
+        check_device(self.device)
+        return self
 
     def identity(self) -> dict[str, Any]:
         """The settings that change the trained weights (not where they are written).
@@ -212,17 +230,7 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
                 ) -> list[dict[str, Any]]:
     """Train `model.net` with `model.loss`; keep the weights of the epoch best by `cfg.select` on the validation
     windows `val` (an error when there are none). Returns the history."""
-    if cfg.workers < 1:
-        raise TrajkitError(f"train config: workers must be at least 1 (processes training in parallel), got "
-                           f"{cfg.workers}")
-    if cfg.patience < 0:
-        raise TrajkitError(f"train config: patience must be >= 0 (0: no early stopping), got {cfg.patience}")
-    if cfg.workers > 1 and torch.device(cfg.device).type != "cpu":
-        raise TrajkitError(f"train config: workers = {cfg.workers} trains on the CPU's cores; on {cfg.device!r} "
-                           "use workers = 1")
-    if cfg.ddp and cfg.workers > 1:
-        raise TrajkitError(f"train config: ddp with workers = {cfg.workers}: under torchrun every process is one rank "
-                           "(torchrun --nproc-per-node sets how many); use workers = 1")
+    cfg.check()
     if len(train) == 0:
         raise TrajkitError("no training windows")
     group = ddp.join(cfg.device) if cfg.ddp else None  # (train_named joined already: the same group)
@@ -262,9 +270,6 @@ def train_model(model: Trainable, train: WindowSet, val: WindowSet, cfg: TrainCo
 def _checked_val(val: WindowSet, cfg: TrainConfig) -> WindowSet:
     """The validation windows training reads (at most cfg.max_val_windows, seeded); an error when there are none,
     or none that a roll-out metric can score, or roll-out settings that cannot select."""
-    if cfg.max_rollout_windows is not None and cfg.max_rollout_windows < 0 or cfg.rollout_samples < 0:
-        raise TrajkitError(f"train config: max_rollout_windows and rollout_samples must be >= 0, got "
-                           f"{cfg.max_rollout_windows} and {cfg.rollout_samples}")
     if cfg.select not in rollout_val.SELECT_CHOICES:  # a TrainConfig built in Python skips the typed check
         raise TrajkitError(f"train config: select must be one of {', '.join(rollout_val.SELECT_CHOICES)}, "
                            f"got {cfg.select!r}")
@@ -412,7 +417,7 @@ def train_config_for(name: str, sections: dict[str, dict[str, Any]], quick: bool
         d.update(QUICK_TRAIN)
         d.update(sections.get("quick", {}))
     d.update({k: v for k, v in overrides.items() if v is not None})
-    return TrainConfig.from_dict(d, source=f"zoo config of {name!r}")
+    return TrainConfig.from_dict(d, source=f"zoo config of {name!r}").check()
 
 
 QUICK_TRAIN: dict[str, Any] = {"epochs": 2, "max_train_windows": 1024, "max_val_windows": 256, "patience": 2}

@@ -21,6 +21,7 @@ from scipy.optimize import linear_sum_assignment
 
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import check_range
 from trajkit.robot.bags import BagReader, scene_name, stamp_ns
 from trajkit.robot.fusion import SCAN_RATE_DIR, FuseSpec, load_spec
 
@@ -103,6 +104,8 @@ def evaluate(bag: str | os.PathLike, tracks_dir: str | os.PathLike, spec: FuseSp
     except ImportError as e:
         raise TrajkitError(f"eval-tracks needs motmetrics and trackeval ({e}); install trajkit's dev extras") from None
 
+    check_range("match_m", match_m)
+    check_range("min_returns", min_returns)
     spec = spec or load_spec()
     radius = radius_m if radius_m is not None else spec.perception.output_radius_m
     bag = Path(bag)

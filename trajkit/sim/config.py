@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import check_range
 from trajkit.sim.behaviour import RESPONSES
 
 
@@ -59,17 +60,13 @@ class HerdConfig:
 
     def check(self) -> None:
         """Refuse settings the simulator cannot honour."""
-        if not 1 <= self.n_cows <= 500:
-            raise TrajkitError(f"--cows must be in 1..500, got {self.n_cows}")
-        if self.duration_s <= 0.5:
-            raise TrajkitError(f"--duration must be > 0.5 s, got {self.duration_s}")
+        check_range("cows", self.n_cows)
+        check_range("duration", self.duration_s)
         if self.beams not in (16, 32):
             raise TrajkitError(f"--beams must be 16 or 32, got {self.beams}")
         if self.response not in RESPONSES:
             raise TrajkitError(f"unknown response model '{self.response}'; known: {', '.join(RESPONSES)}")
-        if not 0.0 <= self.response_strength <= 10.0:
-            raise TrajkitError(f"--response-strength must be in 0..10 (0 = the herd ignores the robot), "
-                               f"got {self.response_strength}")
+        check_range("response_strength", self.response_strength)
         if self.flight_zone_m <= 0:
             raise TrajkitError(f"flight_zone_m must be > 0, got {self.flight_zone_m}")
         fr = (self.calf_fraction, self.large_fraction, self.leader_fraction)

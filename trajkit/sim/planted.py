@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import check_range
 from trajkit.sim.behaviour import linear_push
 from trajkit.sim.counterfactual import SUBSTEPS, Start, find_start
 from trajkit.sim.routes import ManoeuvreRobot, ManoeuvreSettings
@@ -62,8 +63,7 @@ class PlantedConfig:
         """Refuse settings the world cannot honour."""
         if not 1 <= self.n_agents <= 200:
             raise TrajkitError(f"--agents must be in 1..200, got {self.n_agents}")
-        if self.duration_s <= 1.0:
-            raise TrajkitError(f"--duration must be > 1 s, got {self.duration_s}")
+        check_range("planted_duration", self.duration_s)
         if min(self.radius_m, self.spread_m, self.drift_tau_s) <= 0 or min(self.gain, self.drift_mps,
                                                                              self.home_rate) < 0:
             raise TrajkitError("planted radius_m, spread_m and drift_tau_s must be > 0, gain, drift_mps and "

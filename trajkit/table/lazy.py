@@ -37,6 +37,7 @@ import torch
 
 from trajkit.core.errors import TrajkitError
 from trajkit.core.moments import Moments
+from trajkit.core.ranges import check_range
 from trajkit.table.batch import Batch
 from trajkit.table.scene_windows import WindowSpec, collect_parts, scene_part
 from trajkit.table.schema import (
@@ -108,8 +109,7 @@ class LazyWindowSet(WindowSet):
     def batches(self, batch_size: int = 64, shuffle: bool = False, seed: int = 0) -> Iterator[Batch]:
         """Batches of up to `batch_size` windows: in order, or scene-buffered shuffled by Generator(seed) (module
         docstring); `n_batches(batch_size)` of them either way, all but the last full."""
-        if batch_size < 1:
-            raise TrajkitError(f"batch size must be at least 1, got {batch_size}")
+        check_range("batch_size", batch_size)
         pending: list[Batch] = []
         have = 0
         for group in self.plan(shuffle, seed):

@@ -24,6 +24,7 @@ import pandas as pd
 import torch
 
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import check_range
 from trajkit.table.batch import Batch, choose_controlled, target_rule
 from trajkit.table.scene_windows import WindowSpec, collect_parts, scene_part
 from trajkit.table.schema import AGENT_TYPES, GRID_HZ, N_FOLDS, TrackTable, read_tables, table_files
@@ -138,13 +139,14 @@ class WindowSet:
 
     def batches(self, batch_size: int = 64, shuffle: bool = False, seed: int = 0) -> Iterator[Batch]:
         """Yield Batch objects of up to `batch_size` windows; shuffled by a numpy Generator(seed) when asked."""
+        check_range("batch_size", batch_size)
         order = np.random.default_rng(seed).permutation(len(self)) if shuffle else np.arange(len(self))
         for i in range(0, len(order), batch_size):
             yield self.batch(order[i : i + batch_size])
 
     def n_batches(self, batch_size: int) -> int:
         """How many batches `batches(batch_size)` yields."""
-        return math.ceil(len(self) / batch_size)
+        return math.ceil(len(self) / check_range("batch_size", batch_size))
 
 
 def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
