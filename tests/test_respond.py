@@ -76,7 +76,7 @@ def test_cli_writes_every_file_and_prints_a_summary(data, tmp_path):
              "--at", "8", "--k", "3", "--root", str(data / "raw"), "--out", str(out))
     assert r.exit_code == 0, r.output
     assert {p.name for p in out.iterdir()} == {"response.png", "response.svg", "response.json", "response.parquet"}
-    assert "| path | mean shift vs actual at final step (m) |" in r.output
+    assert "| path | mean shift vs actual at final step (mm) |" in r.output
     for name in PATHS:
         assert f"| {name} | " in r.output
     j = json.loads((out / "response.json").read_text())
@@ -194,3 +194,22 @@ def test_user_mistakes_are_one_line_and_leave_no_output(data, tmp_path, args, me
     assert message in r.output and "Traceback" not in r.output
     assert len(r.output.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_response_under_a_millimetre_is_said_in_the_table_json_and_figure(data, monkeypatch):
+    """Responses print in millimetres; under 1 mm at every path the summary, the JSON notes and the figure's title
+    say that the paths' predictions lie on top of each other (issue 25 item 10)."""
+    from trajkit.eval import respond
+    from trajkit.eval.respond_figure import response_figure
+
+    r = _response(data, "rrnn")
+    largest = max(x["max_shift_m"] for x in respond.summary_rows(r))
+    assert bool(r.tiny_note) == (largest < respond.TINY_RESPONSE_M)
+    monkeypatch.setattr(respond, "TINY_RESPONSE_M", 10 * largest + 1e-9)  # every response counts as tiny
+    r = _response(data, "rrnn")
+    assert r.tiny_note.startswith(f"the largest predicted response to any path is {1000 * largest:.3f} mm")
+    assert f"note: {r.tiny_note}" in respond.summary_markdown(r) and r.tiny_note in respond.response_json(r)["notes"]
+    assert r.tiny_note in response_figure(r, None).axes[0].get_title()
+    monkeypatch.setattr(respond, "TINY_RESPONSE_M", largest / 2)
+    assert _response(data, "rrnn").tiny_note == ""
+    assert _response(data, "ctrv").tiny_note == ""  # CTRV ignores the plan: said by its own line instead

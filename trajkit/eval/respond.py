@@ -79,6 +79,7 @@ class Response:
     seed: int
     notes: list[str] = field(default_factory=list)
     background: dict[str, Any] = field(default_factory=dict)
+    tiny_note: str = ""  # set when the largest response is under TINY_RESPONSE_M (also in notes; the figure's title)
 
     @property
     def names(self) -> list[str]:
@@ -269,8 +270,28 @@ def predict_responses(sc: Scenario, paths: dict[str, np.ndarray], k: int = 20, s
     if not sc.data_hash_matches:
         notes.append("these tables are not the ones the model was trained on (data hash differs)")
     params = params[:, t]  # [P, A, pred_len, 5] (one advanced index: numpy keeps the axes in place)
-    return Response(scenario=sc, paths=paths, mean=params[..., :2], sigma=params[..., 2:4], rho=params[..., 4],
-                    samples=None if draws is None else draws[:, :, t], k=k, seed=seed, notes=notes)
+    r = Response(scenario=sc, paths=paths, mean=params[..., :2], sigma=params[..., 2:4], rho=params[..., 4],
+                 samples=None if draws is None else draws[:, :, t], k=k, seed=seed, notes=notes)
+    r.tiny_note = tiny_response_note(r)
+    if r.tiny_note:
+        r.notes.append(r.tiny_note)
+    return r
+
+
+TINY_RESPONSE_M = 1e-3
+"""Below this largest response (m) the paths' predictions lie on top of each other in the figure: said in words."""
+
+
+def tiny_response_note(r: Response) -> str:
+    """A note when the largest predicted response to any path is under TINY_RESPONSE_M (the model barely uses the
+    plan), else ""."""
+    if not getattr(r.scenario.model, "reads_robot_plan", False):
+        return ""  # said separately: the same prediction for every path
+    largest = max((x["max_shift_m"] for x in summary_rows(r) if x["max_shift_m"] == x["max_shift_m"]), default=0.0)
+    if largest >= TINY_RESPONSE_M:
+        return ""
+    return (f"the largest predicted response to any path is {1000 * largest:.3f} mm (under "
+            f"{1000 * TINY_RESPONSE_M:g} mm): the paths' predictions lie on top of each other")
 
 
 def summary_rows(r: Response) -> list[dict[str, Any]]:
@@ -295,8 +316,9 @@ def summary_markdown(r: Response) -> str:
             f"{sc.hz:g} Hz, last observed step t = {sc.t_last:.2f} s (asked {sc.asked_t:g} s); {len(sc.targets)} "
             f"agents; robot at ({sc.robot.position[0]:.2f}, {sc.robot.position[1]:.2f}) m, {sc.robot.speed:.2f} m/s"
             + ("" if sc.model.precision == "float32" else f"; inference in {sc.model.precision}"))
-    rows = [[x["path"], x["mean_shift_m"], x["max_shift_m"], x["min_distance_to_robot_m"]] for x in summary_rows(r)]
-    table = markdown.table(["path", f"mean shift vs {r.reference} at final step (m)", "max shift (m)",
+    rows = [[x["path"], 1000 * x["mean_shift_m"], 1000 * x["max_shift_m"], x["min_distance_to_robot_m"]]
+            for x in summary_rows(r)]  # responses in millimetres: a model's are often a fraction of one
+    table = markdown.table(["path", f"mean shift vs {r.reference} at final step (mm)", "max shift (mm)",
                             "min distance to robot (m)"], rows, align=["---", "---:", "---:", "---:"])
     lines = [head, "", table]
     if not getattr(sc.model, "reads_robot_plan", False):

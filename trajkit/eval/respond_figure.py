@@ -260,5 +260,7 @@ def response_figure(r: Any, background: Background | None = None) -> Figure:
              f"{sc.dataset}/{sc.scene}, t = {sc.t_last:.2f} s ({b.obs_len}+{b.pred_len} steps at {sc.hz:g} Hz)")
     if not getattr(sc.model, "reads_robot_plan", False):
         title += f"\n{sc.model.display_name} ignores the robot's plan: the same prediction for every path"
+    if r.tiny_note:
+        title += f"\n{r.tiny_note}"
     ax.set_title(title, fontsize=10)
     return fig
