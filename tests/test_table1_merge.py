@@ -52,7 +52,7 @@ def test_a_result_in_two_reports_or_a_bad_report_is_one_line_exit_2(tmp_path):
     assert res.exit_code == 2 and "bad/table1.json: not a readable bench report" in res.output
     (bad / "table1.json").write_text(json.dumps({"results": [], "k": 20, "data": "x"}))
     res = CliRunner().invoke(main, ["table1", str(bad)])
-    assert res.exit_code == 2 and "key 'protocol' is missing" in res.output
+    assert res.exit_code == 2 and "not a valid bench report: protocol: missing required key" in res.output
     res = CliRunner().invoke(main, ["table1", str(tmp_path / "none")])
     assert res.exit_code == 2 and "none/table1.json: no bench report there" in res.output
     assert "Traceback" not in res.output
@@ -62,17 +62,17 @@ def test_every_malformed_report_is_one_line_and_mixed_k_is_refused(tmp_path):
     a = _report(tmp_path / "a", "herd", [8])
     good = json.loads((a / "table1.json").read_text())
     cases = {"list": ([1, 2], "not a bench report"),
-             "results": ({**good, "results": {"x": 1}}, "'results' must be a list"),
-             "entry": ({**good, "results": ["x"]}, "results[0] is not an object"),
-             "lacks": ({**good, "results": [{"model": "ctrv", "dataset": "d", "horizon": 8}]}, "lacks 'group'"),
-             "horizon": ({**good, "results": [{**good["results"][0], "horizon": "8"}]}, "'horizon' must be a whole"),
-             "k": ({**good, "k": None}, "'k' must be a whole number"),
-             "fde": ({**good, "results": [{**good["results"][0], "fde": "x"}]}, "'fde' must be a finite number"),
+             "results": ({**good, "results": {"x": 1}}, "results: expected an array"),
+             "entry": ({**good, "results": ["x"]}, "results.0: expected a table"),
+             "lacks": ({**good, "results": [{"model": "ctrv", "dataset": "d", "horizon": 8}]}, "0.group: missing"),
+             "horizon": ({**good, "results": [{**good["results"][0], "horizon": "8"}]}, "0.horizon: expected an int"),
+             "k": ({**good, "k": None}, "k: expected an integer"),
+             "fde": ({**good, "results": [{**good["results"][0], "fde": "x"}]}, "results.0.fde: expected a number"),
              "huge": ('{"results": [{"model": "ctrv", "dataset": "d", "horizon": 8, "group": "all", "ade": 1e999}], '
-                      '"k": 20, "data": "x", "protocol": "paper"}', "'ade' must be a finite number"),
-             "model": ({**good, "results": [{**good["results"][0], "model": ["x"]}]}, "'model' must be a string"),
-             "agents": ({**good, "results": [{**good["results"][0], "agents": 1.5}]}, "'agents' must be a whole"),
-             "departures": ({**good, "paper_departures": "x"}, "'paper_departures' must be a list")}
+                      '"k": 20, "data": "x", "protocol": "paper"}', "results.0.ade: input should be a finite number"),
+             "model": ({**good, "results": [{**good["results"][0], "model": ["x"]}]}, "0.model: expected a str"),
+             "agents": ({**good, "results": [{**good["results"][0], "agents": 1.5}]}, "0.agents: expected an int"),
+             "departures": ({**good, "paper_departures": "x"}, "paper_departures: expected an array")}
     for name, (body, msg) in cases.items():
         d = tmp_path / name
         d.mkdir()

@@ -186,7 +186,7 @@ def table1_cmd(runs: tuple[str, ...], out: str | None) -> None:
     from trajkit.eval.table1_merge import load_report, merged_markdown
 
     reports = [load_report(r) for r in runs]
-    if out and any(Path(out).resolve() == Path(rep["_path"]).resolve() for rep in reports):
+    if out and any(Path(out).resolve() == rep.path.resolve() for rep in reports):
         raise TrajkitError(f"--out {out} is one of the bench reports read; write the table elsewhere")
     md = merged_markdown(reports)
     if out:

@@ -25,11 +25,12 @@ import pandas as pd
 
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, json_safe, write_texts
+from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_texts
 from trajkit.core.provenance import code_hash
 from trajkit.eval import metrics, protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
+from trajkit.eval.report import REPORT_FILE, BenchReport
 from trajkit.models import pretrained, registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
 from trajkit.models.training import train_config_for
@@ -262,7 +263,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
                                     **{k: r[k] for k in ("agents", *METRICS)}})
     overall = [r for r in results if r["group"] == "all"]
     table = table1(overall, cfg.models, cfg.horizons)
-    report = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
+    fields = {"data": str(cfg.data), "data_hash": data_hash, "grid_hz": hz, "protocol": cfg.protocol,
               "paper_departures": departures,
               "folds": folds_used, "quick": cfg.quick, "epochs": cfg.epochs,
               "max_train_windows": cfg.max_train_windows, "max_val_windows": cfg.max_val_windows,
@@ -271,6 +272,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
               "deterministic": [n for n in cfg.models if not pretrained.model_class(n).generative],
               "robot_future": cfg.robot_future, "robot_radius": cfg.robot_radius, "person_radius": PERSON_RADIUS_M,
               "horizons": cfg.horizons, "results": results, "timings": timings}
+    report = BenchReport.build(fields)  # trajkit.eval.report: the one report type, schema_version first
     md = table_markdown(table) + "\n" + lead_note(cfg.models, cfg.k, cfg.robot_future) + "\n"
     if departures is not None:
         md += ("\nProtocol: the paper's (each zoo config's [train] as is; generative models scored on sampled "
@@ -283,9 +285,8 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     if cfg.protocol == "leave-one-out":
         md += "\n" + loo_markdown(results, cfg.models, cfg.horizons, folds_used, hz, cfg.k)
     write_texts(out, {"table1.md": md, "table1.csv": table.to_csv(index=False),
-                      "table1.json": json.dumps(json_safe(report), indent=2) + "\n"})
-    report["markdown"] = md
-    return report
+                      REPORT_FILE: report.json_text()})
+    return {**report.model_dump(exclude_unset=True), "markdown": md}
 
 
 def lead_note(models: list[str], k: int, robot_future: str = "actual") -> str:

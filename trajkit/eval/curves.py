@@ -14,6 +14,7 @@ from typing import Any
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_path
+from trajkit.eval.report import load_report
 from trajkit.models.rollout_val import value
 from trajkit.models.training import LOG_FILE
 
@@ -68,16 +69,11 @@ def read_run(folder: Path) -> Run:
 def report_runs(path: Path) -> list[Run]:
     """The trained runs of a bench report (`table1.json`): its models' cache folders, labelled by model, horizon and
     held-out group (models without training, such as CTRV, have no log and are skipped)."""
-    try:
-        timings = json.loads(path.read_text())["timings"]
-        dirs = [(t, Path(t["cache_dir"])) for t in timings]
-    except (ValueError, KeyError, TypeError):
-        raise TrajkitError(f"{path}: not a trajkit bench report (table1.json with timings)") from None
     runs = []
-    for t, d in dirs:
-        if (d / LOG_FILE).is_file():
-            run = read_run(d)
-            run.label = f"{t['model']} h{t['horizon']}" + (f" {t['held_out']}" if t.get("held_out") else "")
+    for t in load_report(path).timings:  # a pretrained name has no cache folder
+        if t.cache_dir is not None and (Path(t.cache_dir) / LOG_FILE).is_file():
+            run = read_run(Path(t.cache_dir))
+            run.label = f"{t.model} h{t.horizon}" + (f" {t.held_out}" if t.held_out else "")
             runs.append(run)
     return runs
 
