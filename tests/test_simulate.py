@@ -99,6 +99,18 @@ def test_ros2_mcap_and_sqlite3_bags_are_written(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*"))  # no temporary leftovers
 
 
+def test_storage_with_a_ros1_bag_is_refused_not_ignored(tmp_path: Path) -> None:
+    """--storage names a ROS2 storage plugin: given with a ROS1 bag (the default format), the command refuses it in
+    one line naming the option and writes nothing, rather than silently writing a .bag without it."""
+    out = tmp_path / "x.bag"
+    for extra in (["--storage", "sqlite3"], ["--storage", "mcap", "--format", "ros1"]):
+        r = CliRunner().invoke(main, ["simulate", "herd", "--out", str(out), "--cows", "2", "--duration", "1", *extra])
+        assert r.exit_code == 2, r.output
+        assert r.output.strip().splitlines() == ["trajkit: error: --storage is for ROS2 bags (--format ros2); "
+                                                  "a ROS1 .bag has no storage plugin"]
+        assert "Traceback" not in r.output and not out.exists() and not list(tmp_path.iterdir())
+
+
 def test_flight_zone_response_moves_cows_away_faster_when_closer_and_headed_at() -> None:
     robot = np.zeros(2)
     cows = np.array([[2.0, 0.0], [5.0, 0.0], [0.0, 5.0], [10.0, 0.0]])

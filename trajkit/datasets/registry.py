@@ -102,11 +102,6 @@ register_reader = _READERS.register
 """Class decorator: register a DatasetReader under the name specs give as `reader = "..."`."""
 
 
-def reader_names() -> list[str]:
-    """Registered reader names."""
-    return _READERS.names()
-
-
 def get_reader(name: str, source: str = "spec") -> DatasetReader:
     """A new instance of the reader registered as `name`; an unknown one is an error naming `source`."""
     return _READERS.get(name, source)()

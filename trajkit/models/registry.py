@@ -54,11 +54,6 @@ def config_path(name: str) -> Path:
     return resources.packaged("zoo", name)
 
 
-def card_path(name: str) -> Path:
-    """Path of the packaged model card of model `name` (zoo/<name>.md)."""
-    return resources.packaged("zoo", name, ".md")
-
-
 def load_config(name: str, path: str | Path | None = None, _seen: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     """The config of model `name`: sections [model] (hyper-parameters), [train] (TrainConfig) and [quick] (bench
     --quick overrides of [train]), read from `path` or the packaged zoo/<name>.toml (an error when missing). A

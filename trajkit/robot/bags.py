@@ -179,7 +179,8 @@ def xyz_to_cloud(
 
 class BagWriter:
     """Write a ROS1 .bag or a ROS2 bag folder atomically: everything goes to a temporary path beside the
-    target, renamed onto it only when closed without error."""
+    target, renamed onto it only when closed without error. `storage` is the ROS2 storage plugin (STORAGES); a
+    ROS1 bag has none and only checks the name (`trajkit simulate herd` refuses --storage with a ROS1 bag)."""
 
     def __init__(self, path: str | os.PathLike, fmt: str = "ros1", storage: str = "mcap") -> None:
         if storage not in STORAGES:

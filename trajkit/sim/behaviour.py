@@ -122,12 +122,6 @@ class PointOfBalanceResponse(HerdResponse):
         return direction * (self.speed * p * _urgency(away, robot_vel))[:, None]
 
 
-def point_of_balance_response(cow_xy: np.ndarray, robot_xy: np.ndarray, robot_vel: np.ndarray,
-                              zone_m: float) -> np.ndarray:
-    """`PointOfBalanceResponse()` in the plain form (each animal facing away from the robot)."""
-    return PointOfBalanceResponse()(cow_xy, robot_xy, robot_vel, zone_m)
-
-
 RESPONSES: dict[str, ResponseModel] = {
     "point_of_balance": PointOfBalanceResponse(),
     "flight_zone": flight_zone_response,

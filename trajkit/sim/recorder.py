@@ -187,7 +187,7 @@ def simulate_herd(cfg: HerdConfig, out: str | Path, fmt: str = "ros1", storage: 
     """Run the simulation and record the bag at `out` atomically; return a summary: message counts, `occlusion`
     (cow-scan pairs within 15 m of the robot with a body in the LiDAR's view, and how many of them were partly
     hidden by other objects (< 90 % of their unoccluded returns), fully hidden (none), or gave < 10 returns), and
-    the settings."""
+    the settings. `storage` (mcap, sqlite3) is the ROS2 storage plugin, not read for a ROS1 bag."""
     world = make_world(cfg, response)
     terrain, statics, herd, robot, sensor_rng = world.terrain, world.statics, world.herd, world.robot, world.sensor_rng
     lidar = Lidar(cfg)
