@@ -122,7 +122,7 @@ def test_a_ctrv_row_is_identical_for_any_seed_and_the_table_says_it_is_determini
     assert cv["robot_future"] == "cv" and cv["robot_radius"] == 1.5 and "--robot-future cv" in cv["paper_departures"]
     r = CliRunner().invoke(main, ["bench", "--data", str(data), "--models", "ctrv", "--horizons", "8",
                                   "--robot-radius", "-1", "--out", str(tmp_path / "bad")])
-    assert r.exit_code == 2 and "--robot-radius must be a positive" in r.output and "Traceback" not in r.output
+    assert r.exit_code == 2 and "--robot-radius must be > 0 m" in r.output and "Traceback" not in r.output
 
 
 def test_evaluate_records_the_kind_and_the_robot_future(splits, tmp_path):

@@ -80,8 +80,11 @@ def _train_named(group: Group | None, name: str, data: str | Path, obs_len: int,
     ddp_group.on_rank0(group, lambda: model.save(out))
     if not rank0:
         return ""
-    lines = [f"{name}: {len(splits.train)} train / {len(splits.val)} val / {len(splits.test)} test windows "
-             f"({obs_len}+{pred_len} steps); fitted in {fit_s:.1f} s"]
+    n_train, n_val = len(splits.train), len(splits.val)
+    used = [f"{min(n, cap)} of {n} {what} windows" if cap is not None and cap < n else f"{n} {what}"
+            for n, cap, what in ((n_train, cfg.max_train_windows, "train"), (n_val, cfg.max_val_windows, "val"))]
+    lines = [f"{name}: {used[0]} / {used[1]} / {len(splits.test)} test windows ({obs_len}+{pred_len} steps); "
+             f"fitted in {fit_s:.1f} s"]
     kept = [h for h in history if h.get("best")]
     if kept:  # (models without a training loop, such as CTRV, have no epochs)
         lines.append(_kept_line(kept[-1], history))
@@ -152,20 +155,30 @@ def evaluate_named(model_dir: str | Path, data: str | Path, split: str = "test",
         note = "note: these tables are not the ones the model was trained on (data hash differs)\n"
     if source.kind == "by_name" and model.unfitted:
         note += f"note: {model.name} {model.unfitted}\n"
+    unseen = model.unseen_types_note(recs["agent_type"].unique()) if len(recs) else ""
+    if unseen:
+        note += f"note: {unseen}\n"
     scored = (f"generative: ade/fde the mean of {k} roll-outs feeding back draws, min_* the best of them" if
               model.generative else "deterministic: ade/fde (and min_*) its one prediction")
+    shown = summ
+    if model.generative and k == 0:  # no draws: lead with the mean-feedback roll-out, as bench does
+        scored = "generative, k = 0 (no roll-outs drawn): the mean-feedback roll-out's ADE/FDE"
+        shown = summ.drop(columns=["ade", "fde", "min_ade", "min_fde"])
     where = {"all": "all: every window of the table, across fold boundaries"}.get(split, split)
     md = (f"{model.display_name} on {where} ({len(chosen)} windows, {hz['obs_len']}+{hz['pred_len']} steps; "
           f"metres, NLL in nats; {scored}; *_mean_fb: the roll-out feeding back the means; col_*: its collision "
           f"rates, Col-I, Col-II and within {robot_radius:g} m of the robot; robot future: {robot_future})\n\n"
-          + markdown_table(summ) + note)
+          + markdown_table(shown) + note)
     if out is not None:
         rows = [{k_: (None if isinstance(v, float) and v != v else v) for k_, v in r.items()}
                 for r in summ.to_dict(orient="records")]
         write_texts(out, {"evaluation.md": md, "evaluation.csv": summ.to_csv(index=False),
                           "evaluation.json": json.dumps({
                               "model": model.name, "model_source": {"spec": source.spec, "kind": source.kind},
-                              "split": split, "generative": bool(model.generative), "k": k,
+                              "split": split, "obs_len": int(hz["obs_len"]), "pred_len": int(hz["pred_len"]),
+                              "windows": len(chosen), "max_windows": max_windows, "seed": seed,
+                              "generative": bool(model.generative), "k": k,
+                              "notes": [n.removeprefix("note: ") for n in note.splitlines()],
                               "robot_future": robot_future, "robot_radius": robot_radius,
                               "person_radius": PERSON_RADIUS_M,
                               "robot_future_replaced_targets": int(recs["robot_future_replaced"].sum())

@@ -1,4 +1,5 @@
-"""Commands over data: pipelines (`run`), the demo, the herd simulator's bags, LiDAR fusion and track scoring."""
+"""Commands over data: pipelines (`run`), a table's scenes (`scenes`), the demo, the herd simulator's bags, LiDAR
+fusion and track scoring."""
 
 from __future__ import annotations
 
@@ -45,6 +46,18 @@ def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bo
         click.echo(f"scenes: {m['pipeline']['scenes_chosen']}: {len(read)} read ({', '.join(read)})")
     for line in get_reader(m["pipeline"]["spec"]["pipeline"]["reader"]).summary(m):  # the spec is read once
         click.echo(line)
+
+
+@main.command("scenes")
+@click.argument("table", type=click.Path(path_type=str))
+@click.option("--json", "as_json", is_flag=True, help="One JSON record per scene instead of the Markdown table.")
+def scenes_cmd(table: str, as_json: bool) -> None:
+    """List a table's scenes: time span, agents and types, and when a controlled agent is present (for respond's
+    and plan's --scene and --at)."""
+    from trajkit.table.scenes import scene_list, scenes_markdown
+
+    df = scene_list(table)
+    click.echo(df.to_json(orient="records", indent=1) if as_json else scenes_markdown(df), nl=not as_json)
 
 
 # --- demo -------------------------------------------------------------------------------------------------------

@@ -148,7 +148,8 @@ def pick_window(ws: WindowSet, scene: str, at: float, need_velocity: bool, need_
     lo, hi = (int(v) for v in np.searchsorted(rows.scene, [code, code + 1]))
     if not rows.controlled[lo:hi].any():
         with_robot = sorted({rows.scene_names[s] for s in np.unique(rows.scene[rows.controlled])})
-        has = f"; scenes with one: {', '.join(with_robot[:20])}" if with_robot else "; no scene here has one"
+        has = (f"; scenes with one: {', '.join(with_robot)} (`trajkit scenes {source}` lists their spans)"
+               if with_robot else "; no scene here has one")
         raise TrajkitError(f"{source}: scene {name!r} has no controlled agent (robot or vehicle whose plan is known), "
                            f"so there is no robot path to vary{has}")
     t0, t1 = rows.frame[lo] / hz, rows.frame[hi - 1] / hz

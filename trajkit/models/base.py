@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -97,6 +97,11 @@ class TrajectoryModel(ABC):
     def precision(self) -> str:
         """The inference precision (`set_precision`); float32 unless a model offers another."""
         return "float32"
+
+    def unseen_types_note(self, types: Iterable[str]) -> str:
+        """What a model with networks per agent type does with `types` it never trained on (said where it is scored,
+        as `evaluate` does); "" for a model that treats every type alike."""
+        return ""
 
     def set_precision(self, precision: str) -> None:
         """Inference precision: every model predicts in float32; ResponseRNN also offers "bfloat16" (planning)."""

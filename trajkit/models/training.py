@@ -306,11 +306,24 @@ def _open_out(cfg: TrainConfig, ident: dict[str, Any]) -> tuple[Path | None, dic
         raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint kept its best epoch by {kept_by!r}, this run by "
                            f"{cfg.select!r} (train config select); resume with select = {kept_by!r}, or use "
                            "another --out or drop --resume")
-    if ck.get("identity") != json.loads(json.dumps(ident)):
-        raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint is of another model, config, horizon or data "
-                           f"({ck.get('identity', {}).get('name')!r}, {ck.get('identity', {}).get('config')}); "
-                           "use another --out or drop --resume")
+    now = json.loads(json.dumps(ident))
+    if ck.get("identity") != now:
+        diff = differences(ck.get("identity") or {}, now)
+        raise TrajkitError(f"{out / CHECKPOINT_FILE}: checkpoint is of another model, config, horizon or data: "
+                           f"{'; '.join(diff[:5])}{' ...' if len(diff) > 5 else ''} (checkpoint vs this run); use "
+                           "another --out or drop --resume")
     return out, ck
+
+
+def differences(old: Any, new: Any, where: str = "") -> list[str]:
+    """What differs between two JSON-like values, one `key.path: OLD vs NEW` per leaf (how a refused resume says
+    which setting changed instead of dumping both)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new), key=str)
+                for d in differences(old.get(k, "(none)"), new.get(k, "(none)"), f"{where}.{k}" if where else str(k))]
+    if old == new:
+        return []
+    return [f"{where or 'value'}: {old!r} vs {new!r}"]
 
 
 def _resume(model: Trainable, ck: dict[str, Any], source: str) -> tuple[_Progress, dict[str, Any]]:

@@ -3,6 +3,7 @@ graph, its conventions and the paper's design are described in the package docst
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -255,6 +256,16 @@ class _ResponseRNNModel(TorchTrajectoryModel):
         if fb not in types:
             raise TrajkitError(f"model {self.name!r}: fallback_type {fb!r} is not one of its types {types}")
         return types, fb
+
+    def unseen_types_note(self, types: Iterable[str]) -> str:
+        """Agent types without their own node network: predicted with the fallback type's (the most frequent
+        training type unless the config names one)."""
+        known, fb = self._types()
+        unseen = sorted(set(types) - set(known) - {"robot"})
+        if not unseen:
+            return ""
+        return (f"agent type(s) {', '.join(unseen)} never seen in training (its types: {', '.join(known)}): "
+                f"predicted with the {fb} networks")
 
     def build(self) -> torch.nn.Module:
         check_loss_steps(self.name, self.config)
