@@ -207,3 +207,21 @@ def test_a_lookahead_past_the_horizon_holds_the_agents_at_their_last_prediction(
     assert pred_g.shape[2] == pred  # the model's own horizon is what it predicts
     with pytest.raises(TrajkitError, match="shorter than the model's horizon"):
         score_paths(model, _scene((3.0, 0.0), pred), short[:, :4], (6.0, 0.0), weights, params)
+
+
+def test_the_lattice_stays_within_the_robots_own_top_speed(data, tmp_path):
+    """Issue 25 item 10: no lattice path is faster than the controlled agent ever drove in its track (0.5 m/s in
+    the test table) or than --max-speed."""
+    assert np.allclose(lattice(1, 3, 60.0, 2.0, max_speed=1.0)[:, 1], [0.5, 0.75, 1.0])
+    assert np.allclose(lattice(1, 3, 60.0, 2.0)[:, 1], [0.5, 1.75, 3.0])  # uncapped: 0.25x to 1.5x the reference
+    args = ["plan", "--model-dir", str(data / "ctrv"), "--data", str(data / "table"), "--scene", "scene0", "--at",
+            "6", "--goal", "3,4", "--turn-rates", "2", "--speeds", "3"]
+    r = _run(*args, "--out", str(tmp_path / "a"))
+    assert r.exit_code == 0, r.output
+    speeds = [x["speed_m_s"] for x in json.loads((tmp_path / "a" / "plan.json").read_text())["ranked"]]
+    assert max(speeds) == pytest.approx(0.5, abs=1e-6) and "the robot's top speed in its track: 0.50 m/s" in r.output
+    r = _run(*args, "--max-speed", "0.3", "--out", str(tmp_path / "b"))
+    assert max(x["speed_m_s"] for x in json.loads((tmp_path / "b" / "plan.json").read_text())["ranked"]) == \
+        pytest.approx(0.3)
+    r = _run(*args, "--max-speed", "0", "--out", str(tmp_path / "c"))
+    assert r.exit_code == 2 and "--max-speed" in r.output and not (tmp_path / "c").exists()

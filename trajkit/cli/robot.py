@@ -53,15 +53,17 @@ def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, pa
               help="Largest turn rate (deg/s).")
 @click.option("--safety-m", type=ranged("safety_m"), default=1.5, show_default=True,
               help="Safety radius around the agents (m).")
+@click.option("--max-speed", type=ranged("max_speed"), default=None,
+              help="Fastest lattice path (m/s); default: the controlled agent's top speed in its track of the scene.")
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for plan.png and plan.json.")
 def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_rates: int, speeds: int,
-             max_turn_deg: float, safety_m: float, out: str, precision: str) -> None:
+             max_turn_deg: float, safety_m: float, max_speed: float | None, out: str, precision: str) -> None:
     """Rank a lattice of robot paths toward a goal by the model's predicted responses of the agents (progress,
     safety, disturbance): a figure, plan.json and a Markdown table of the best five."""
     from trajkit.eval.plan import run_plan
 
     click.echo(run_plan(model_dir, data, scene, at, goal, out, turn_rates=turn_rates, speeds=speeds,
-                        max_turn_deg_s=max_turn_deg, safety_m=safety_m, precision=precision))
+                        max_turn_deg_s=max_turn_deg, safety_m=safety_m, precision=precision, max_speed=max_speed))
 
 
 @simulate.command("herd-truth")

@@ -78,6 +78,7 @@ RANGES: dict[str, Range] = {
     "turn_rates": Range("--turn-rates", lo=1),
     "speeds": Range("--speeds", lo=1),
     "max_turn_deg": Range("--max-turn-deg", integer=False, lo=0, unit="deg/s"),
+    "max_speed": Range("--max-speed", integer=False, lo=0, lo_open=True, unit="m/s"),
     "safety_m": Range("--safety-m", integer=False, lo=0, lo_open=True, unit="m"),
     # the simulators
     "cows": Range("--cows", lo=1, hi=500),

@@ -80,19 +80,23 @@ class CostWeights:
         check_range("safety_m", self.safety_m)
 
 
-def lattice(turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0, ref_speed: float = 1.0
-            ) -> np.ndarray:
+def lattice(turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0, ref_speed: float = 1.0,
+            max_speed: float | None = None) -> np.ndarray:
     """The (turn rate rad/s, speed m/s) of each lattice path, [turn_rates * speeds, 2], turn rate major: turn rates
-    evenly spaced in [-max, +max] (one count: 0), speeds `ref_speed` times factors evenly spaced in SPEED_RANGE
-    (one count: 1)."""
+    evenly spaced in [-max, +max] (one count: 0), speeds evenly spaced from `ref_speed` times SPEED_RANGE's first
+    factor to its last, the top capped at `max_speed` (the robot's own top speed; one count: `ref_speed`, capped)."""
     check_range("turn_rates", turn_rates)
     check_range("speeds", speeds)
     check_range("max_turn_deg", max_turn_deg_s)
+    if max_speed is not None:
+        check_range("max_speed", max_speed)
     w = math.radians(max_turn_deg_s)
     omegas = np.linspace(-w, w, turn_rates) if turn_rates > 1 else np.zeros(1)
-    factors = np.linspace(*SPEED_RANGE, speeds) if speeds > 1 else np.ones(1)
-    om, fa = np.meshgrid(omegas, factors, indexing="ij")
-    return np.stack([om.reshape(-1), ref_speed * fa.reshape(-1)], axis=1)
+    top = ref_speed * SPEED_RANGE[1] if max_speed is None else min(ref_speed * SPEED_RANGE[1], max_speed)
+    low = min(ref_speed * SPEED_RANGE[0], top)
+    v = np.linspace(low, top, speeds) if speeds > 1 else np.full(1, min(ref_speed, top))
+    om, vv = np.meshgrid(omegas, v, indexing="ij")
+    return np.stack([om.reshape(-1), vv.reshape(-1)], axis=1)
 
 
 def arcs(p0: np.ndarray, heading: float, params: np.ndarray, pred_len: int, dt: float) -> np.ndarray:
@@ -111,18 +115,18 @@ def arcs(p0: np.ndarray, heading: float, params: np.ndarray, pred_len: int, dt: 
 
 def candidate_paths(last_pos: np.ndarray, last_vel: np.ndarray | None, pred_len: int, dt: float,
                     turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0,
-                    heading: float | None = None) -> np.ndarray:
+                    heading: float | None = None, max_speed: float | None = None) -> np.ndarray:
     """The planning lattice [turn_rates * speeds, pred_len, 2] (metres): constant-curvature arcs (`lattice`, `arcs`)
     from the robot's last observed position, starting along its last observed velocity; the reference speed is
     its speed, at least MIN_SPEED. Where the velocity is unknown or under 5 cm/s the heading is `heading` (rad; the
-    planner passes the direction of the goal), else +x."""
+    planner passes the direction of the goal), else +x. No path is faster than `max_speed` (m/s) where given."""
     p0 = np.asarray(last_pos, np.float64)
     speed = float(np.hypot(*last_vel)) if last_vel is not None else 0.0
     if speed >= 0.05:
         heading = math.atan2(float(last_vel[1]), float(last_vel[0]))
     elif heading is None:
         heading = 0.0
-    params = lattice(turn_rates, speeds, max_turn_deg_s, max(speed, MIN_SPEED))
+    params = lattice(turn_rates, speeds, max_turn_deg_s, max(speed, MIN_SPEED), max_speed)
     return arcs(p0, heading, params, pred_len, dt)
 
 
@@ -234,13 +238,15 @@ class Plan:
 
 
 def make_plan(sc: Scenario, goal: np.ndarray, weights: CostWeights, turn_rates: int = 8, speeds: int = 8,
-              max_turn_deg_s: float = 60.0) -> Plan:
-    """The lattice of the scenario's robot state (heading toward the goal where the robot does not move), ranked."""
+              max_turn_deg_s: float = 60.0, max_speed: float | None = None) -> Plan:
+    """The lattice of the scenario's robot state (heading toward the goal where the robot does not move), ranked;
+    no faster than `max_speed`, by default the robot's own top speed in its track (`Scenario.robot_top_speed`)."""
     r = sc.robot
+    cap = max_speed if max_speed is not None else sc.robot_top_speed
     to_goal = math.atan2(goal[1] - r.position[1], goal[0] - r.position[0])
     paths = candidate_paths(r.position, r.velocity, sc.batch.pred_len, 1.0 / sc.hz, turn_rates, speeds,
-                            max_turn_deg_s, heading=to_goal)
-    params = lattice(turn_rates, speeds, max_turn_deg_s, max(r.speed, MIN_SPEED))
+                            max_turn_deg_s, heading=to_goal, max_speed=cap)
+    params = lattice(turn_rates, speeds, max_turn_deg_s, max(r.speed, MIN_SPEED), cap)
     table, pred = score_paths(sc.model, sc.batch, paths, goal, weights, params)
     return Plan(scenario=sc, paths=paths, params=params, goal=goal, weights=weights, table=table, pred=pred)
 
@@ -344,7 +350,9 @@ def plan_markdown(plan: Plan, top: int = TOP_N) -> str:
     head = (f"{sc.model.display_name} on {sc.dataset}/{sc.scene}: last observed step t = {sc.t_last:.2f} s (asked "
             f"{sc.asked_t:g} s); {len(sc.targets)} agents; robot at ({sc.robot.position[0]:.2f}, "
             f"{sc.robot.position[1]:.2f}) m, {sc.robot.speed:.2f} m/s; goal ({plan.goal[0]:g}, {plan.goal[1]:g}) m; "
-            f"{len(plan.paths)} candidate paths"
+            f"{len(plan.paths)} candidate paths at {plan.params[:, 1].min():.2f}-{plan.params[:, 1].max():.2f} m/s"
+            + ("" if sc.robot_top_speed is None else f" (the robot's top speed in its track: "
+               f"{sc.robot_top_speed:.2f} m/s)")
             + ("" if sc.model.precision == "float32" else f"; inference in {sc.model.precision}"))
     rows = [[int(r.rank), f"{r.turn_rate_deg_s:+.1f}", f"{r.speed_m_s:.2f}", r.cost, r.goal_distance_m,
              r.min_distance_m, r.disturbance_m] for r in plan.table.head(top).itertuples()]
@@ -370,15 +378,15 @@ def write_plan(plan: Plan, fig: Any, out: str | Path) -> Path:
 
 def run_plan(model_dir: str | Path, data: str | Path, scene: str, at: float, goal: str, out: str | Path,
              turn_rates: int = 8, speeds: int = 8, max_turn_deg_s: float = 60.0, safety_m: float = 1.5,
-             precision: str = "float32") -> str:
+             precision: str = "float32", max_speed: float | None = None) -> str:
     """`trajkit plan`: everything checked before anything is written; returns the Markdown table of the top 5."""
     out = check_writable(out)
     xy = parse_goal(goal)
     weights = CostWeights(safety_m=safety_m)
     weights.check()
-    lattice(turn_rates, speeds, max_turn_deg_s)  # refuse bad lattice settings before loading anything
+    lattice(turn_rates, speeds, max_turn_deg_s, max_speed=max_speed)  # bad lattice settings: before any loading
     sc = load_scenario(model_dir, data, scene, at, [], precision)
-    plan = make_plan(sc, xy, weights, turn_rates, speeds, max_turn_deg_s)
+    plan = make_plan(sc, xy, weights, turn_rates, speeds, max_turn_deg_s, max_speed)
     fig = plan_figure(plan)
     write_plan(plan, fig, out)
     return plan_markdown(plan) + f"\nwritten: {out}/{', '.join(OUTPUT_FILES)}"

@@ -57,6 +57,7 @@ class Scenario:
     robot_id: int | None
     transform: dict[str, Any] | None
     data_hash_matches: bool = True
+    robot_top_speed: float | None = None  # m/s: the controlled agent's fastest step in its whole track of the scene
 
     @property
     def hz(self) -> float:
@@ -241,7 +242,19 @@ def load_scenario(model_dir: str | Path, data: str | Path, scene: str, at: float
                     t_last=float((ws.start_frame[i] + spec.obs_len - 1) / ws.hz), asked_t=float(at),
                     robot=_robot_state(batch, 0), targets=targets, agent_ids=ids, robot_id=robot_id,
                     transform=transform if isinstance(transform, dict) else None,
-                    data_hash_matches=not getattr(model, "data_hash", "") or model.data_hash == ws.data_hash)
+                    data_hash_matches=not getattr(model, "data_hash", "") or model.data_hash == ws.data_hash,
+                    robot_top_speed=track_top_speed(table.df, name, ws.hz))
+
+
+def track_top_speed(df: Any, scene: str, hz: float) -> float | None:
+    """The controlled agent's fastest speed (m/s) over consecutive grid frames of its track in `scene` (the
+    planner's lattice stays within it); None without a controlled agent or two consecutive frames."""
+    g = df[(df["scene"] == scene) & df["controlled"]].sort_values("frame")
+    f, xy = g["frame"].to_numpy(), g[["x", "y"]].to_numpy(np.float64)
+    step = np.diff(f) == 1
+    if not step.any():
+        return None
+    return float(np.hypot(*np.diff(xy, axis=0)[step].T).max() * hz)
 
 
 def build_paths(sc: Scenario, names: list[str], paths_file: str | Path | None, turn_deg: float
