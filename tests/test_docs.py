@@ -36,3 +36,22 @@ def test_architecture_names_every_module() -> None:
     unnamed = [str(m) for m in mods if m.stem != "__init__"
                and not re.search(rf"(?<![\w/]){re.escape(m.stem)}(?!\w)", ARCH)]
     assert not unnamed, f"docs/architecture.md does not name these modules (add each to its folder's row): {unnamed}"
+
+
+def test_the_api_example_runs(tmp_path, capsys) -> None:
+    """docs/api.md's example, executed as written on a generated table with a robot (TABLE, SCENE, AT replaced)."""
+    from helpers_tables import synthetic_table
+
+    from trajkit.table.schema import write_table
+
+    write_table(synthetic_table(n_scenes=2, n_agents=4, duration_s=40, seed=3, robot=True), tmp_path / "t" /
+                "t.parquet")
+    text = (ROOT / "docs" / "api.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    for line, new in (('TABLE = "out/citr"', f'TABLE = "{tmp_path / "t"}"'),
+                      ('SCENE, AT = "bidirection_normal_driving_01", 8.0', 'SCENE, AT = "scene0", 8.0')):
+        assert line in code, line
+        code = code.replace(line, new)
+    exec(compile(code, "docs/api.md", "exec"), {})
+    out = capsys.readouterr().out
+    assert "predicted means (16, " in out and "ade_mean_fb" in out and "keep 0.00 mm" in out
