@@ -121,7 +121,7 @@ def test_cli_errors_exit_2(tmp_path):
     assert r.exit_code == 2 and "--paths" in r.output
 
 
-def test_eval_response_cli_end_to_end(tmp_path):
+def test_eval_response_cli_end_to_end(tmp_path, monkeypatch):
     """A CTRV fitted on a small herd-truth table, judged on the analytic world: it cannot respond (rank 0)."""
     import json
 
@@ -131,6 +131,11 @@ def test_eval_response_cli_end_to_end(tmp_path):
     r = CliRunner().invoke(main, ["train", "--model", "ctrv", "--data", str(table), "--obs", "8", "--pred", "8",
                                   "--out", str(tmp_path / "ctrv")])
     assert r.exit_code == 0, r.output
+    from trajkit.app import response_eval
+
+    drawn = []
+    real = response_eval.disturbance_figure
+    monkeypatch.setattr(response_eval, "disturbance_figure", lambda *a: drawn.append(real(*a)) or drawn[-1])
     out = tmp_path / "eval"
     r = CliRunner().invoke(main, ["eval-response", "--model-dir", str(tmp_path / "ctrv"), "--scenario", "analytic",
                                   "--paths", "5", "--starts", "2", "--out", str(out)])
@@ -139,4 +144,16 @@ def test_eval_response_cli_end_to_end(tmp_path):
     (row,) = rep["models"]
     assert row["model"] == "ctrv" and row["spearman"] == 0.0 and row["ranked_starts"] == 2
     assert "NaN" not in (out / "report.json").read_text()
-    assert (out / "disturbance.png").stat().st_size > 5_000 and "| ctrv |" in (out / "report.md").read_text()
+    assert (out / "disturbance.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| ctrv |" in (out / "report.md").read_text()
+    # the figure shows the report's points: true against predicted disturbance (mm) of every non-reference path of
+    # every start, and CTRV, which cannot respond, on 0 (while the analytic world's truth does move)
+    (fig,) = drawn
+    (ax,) = fig.axes
+    (pts,) = [c for c in ax.collections if c.get_gid() == "paths"]
+    rows = [p for start in rep["per_start"]["ctrv"] for p in start if not p["reference"]]
+    assert len(rows) == 2 * (5 - 1)
+    want = 1000 * np.array([[p["true_disturbance"], p["pred_disturbance"]] for p in rows])
+    np.testing.assert_allclose(pts.get_offsets(), want, rtol=1e-12)
+    assert (want[:, 1] == 0).all() and want[:, 0].max() > 10.0
+    assert ax.get_title().startswith("ctrv: ")

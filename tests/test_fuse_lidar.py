@@ -3,6 +3,7 @@ giving the same table, and the perception / tracking pieces on their own."""
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -36,7 +37,9 @@ def fused(bags: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Pa
 
 
 def test_tracks_match_ground_truth(bags: dict[str, Path], fused: Path) -> None:
-    """Thresholds set from what the honest world gives (bodies not the perception's prior; measured on this bag:
+    """Regression floors on the whole pipeline (the metrics themselves are checked against hand-computed values in
+    test_metrics_of_a_hand_built_scene_are_the_hand_computed_ones). Floors set from what the honest world gives
+    (bodies not the perception's prior; measured on this bag:
     MOTA 0.750, IDF1 0.857, HOTA 0.640, RMSE 0.296 m, class accuracy 0.838): the adult cows are all found, half of
     the calves' scans are missed (small bodies, beside their mother: merged clusters, prior mismatch)."""
     m = evaluate(bags["ros1"], fused)
@@ -49,6 +52,56 @@ def test_tracks_match_ground_truth(bags: dict[str, Path], fused: Path) -> None:
     body = by_body(bags["ros1"], fused)
     assert body["cow"]["recall"] >= 0.95 and body["cow"]["RMSE m"] <= 0.28, body  # measured 1.00, 0.252 m
     assert body["calf"]["recall"] >= 0.4, body  # measured 0.50: calves are where it breaks
+
+
+def _hand_scene(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ten scans (stamps 0..9 s), robot at the origin, three true objects in view (100 LiDAR returns each):
+    cow A at (1, 0), cow B at (-3, 0), a trough S at (0, 4). Tracks: 1 on A in every scan, 0.12 m off (x + 0.12);
+    2 on B in scans 0-4; 3 on B in scans 6-9 (scan 5 missed, then B's identity switches from 2 to 3); 4 labelled a
+    cow on the trough in scans 0-1 (two false positives: no cow there); 5 labelled a trough on it in scans 2-9."""
+    from trajkit.robot import track_eval
+
+    n = 10
+    ids = np.array(["A", "B", "S"], dtype=object)
+    classes = np.array(["cow", "cow", "trough"], dtype=object)
+    gxy = np.array([[1.0, 0.0], [-3.0, 0.0], [0.0, 4.0]])
+    truth = track_eval.Truth(stamps=np.arange(n, dtype=np.int64) * 10**9, ids=[ids] * n, classes=[classes] * n,
+                             xy=[gxy] * n, returns=[np.full(3, 100.0)] * n, robot_stamps=np.array([0, 10**10]),
+                             robot_xy=np.zeros((2, 2)))
+    rows = [(k, 1, "cow", 1.12, 0.0) for k in range(n)]
+    rows += [(k, 2, "cow", -3.0, 0.0) for k in range(5)] + [(k, 3, "cow", -3.0, 0.0) for k in range(6, n)]
+    rows += [(k, 4, "cow", 0.0, 4.0) for k in range(2)] + [(k, 5, "trough", 0.0, 4.0) for k in range(2, n)]
+    tracks = pd.DataFrame(rows, columns=["scan", "track_id", "label", "x", "y"])
+    tracks["stamp_ns"] = tracks.pop("scan").astype(np.int64) * 10**9
+    monkeypatch.setattr(track_eval, "read_truth", lambda bag, spec: truth)
+    monkeypatch.setattr(track_eval, "read_scan_tracks", lambda d, scene: tracks)
+
+
+def test_metrics_of_a_hand_built_scene_are_the_hand_computed_ones(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`evaluate` on `_hand_scene`, every figure computed by hand (match radius 1 m, HOTA similarity 1 - d):
+    - 20 cow detections to find; 19 found (B missed in scan 5), 2 false positives (track 4), 1 ID switch (B: 2 -> 3):
+      MOTA = 1 - (1 + 2 + 1) / 20 = 0.8;
+    - IDF1: the best one-to-one identities are A-1 (10 scans) and B-2 (5): IDTP = 15 over 20 true and
+      10 + 5 + 4 + 2 = 21 tracked detections: 2 * 15 / 41;
+    - HOTA, the mean over the 19 thresholds alpha = 0.05 .. 0.95: A-1's similarity is 0.88, so for alpha <= 0.85
+      (17 of them) all 19 pairs match: DetA = 19 / (19 + 1 + 2), AssA = (10 * 1 + 5 * 5/10 + 4 * 4/10) / 19 (each
+      pair weighted by TPA / (TPA + FNA + FPA) of its two identities); for alpha 0.90 and 0.95 only B's 9:
+      DetA = 9 / (9 + 11 + 12), AssA = (5 * 5/10 + 4 * 4/10) / 9; HOTA_alpha = sqrt(DetA * AssA);
+    - RMSE over the 19 matched pairs: sqrt(10 * 0.12^2 / 19);
+    - class accuracy, every object against every track: 10 + 9 + 8 correct of 10 + 9 + 2 + 8 pairs (track 4, a "cow"
+      on the trough, is wrong twice); the trough's own track (5) is no cow track, so it is no false positive."""
+    _hand_scene(monkeypatch)
+    m = evaluate(Path("hand.bag"), Path("unused"))
+    assert m["ground-truth objects"] == 20 and m["misses"] == 1 and m["false positives"] == 2
+    assert m["ID switches"] == 1 and m["scans"] == 10
+    assert m["MOTA"] == pytest.approx(0.8, abs=1e-12)
+    assert m["IDF1"] == pytest.approx(30 / 41, abs=1e-12)
+    assert m["recall"] == pytest.approx(19 / 20) and m["precision"] == pytest.approx(19 / 21)
+    low = math.sqrt(19 / 22 * (10 + 2.5 + 1.6) / 19)
+    high = math.sqrt(9 / 32 * (2.5 + 1.6) / 9)
+    assert m["HOTA"] == pytest.approx((17 * low + 2 * high) / 19, abs=1e-9)
+    assert m["RMSE m"] == pytest.approx(math.sqrt(10 * 0.12**2 / 19), abs=1e-12)
+    assert m["class accuracy"] == pytest.approx(27 / 29, abs=1e-12)
 
 
 def test_table_is_canonical_with_cows_and_the_controlled_robot(fused: Path) -> None:

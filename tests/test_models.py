@@ -13,7 +13,6 @@ from helpers_tables import synthetic_table
 
 from trajkit.core.errors import TrajkitError
 from trajkit.eval import metrics
-from trajkit.eval.evaluation import evaluate_model, summarise
 from trajkit.models import registry
 from trajkit.models.gaussian import bivariate_nll
 from trajkit.models.motion import fill_observed
@@ -58,13 +57,54 @@ def test_ctrv_reproduces_circular_motion_by_hand():
     np.testing.assert_allclose(pl.mean[0, 0].numpy(), line[0, 12:], atol=1e-4)
 
 
-def test_ctrv_fit_gives_growing_sigmas_and_finite_nll(splits):
+class _Windows:
+    """The few things CTRV's fit reads of a WindowSet, over one hand-built batch."""
+
+    def __init__(self, batch: Batch) -> None:
+        self.b, self.hz, self.data_hash = batch, 15.0, "hand"
+        self.stats = {"mean": [0.0, 0.0], "std": [1.0, 1.0]}
+        self.spec = type("Spec", (), {"obs_len": batch.obs_len, "pred_len": batch.pred_len})()
+
+    def limit(self, n: int, seed: int = 0) -> _Windows:
+        return self
+
+    def batches(self, size: int):
+        yield self.b
+
+    def __len__(self) -> int:
+        return 1
+
+
+def test_ctrv_fit_measures_the_residual_sigmas_and_rho_by_hand(splits):
+    """Two agents drive straight (CTRV's forecast: the straight line on), then leave it by k (a, b) metres at future
+    step k: (0.1, 0.1) and (-0.2, -0.05). The fitted residual sigmas are then k sqrt(mean a^2) = k sqrt(0.025) and
+    k sqrt(mean b^2) = k sqrt(0.00625), and rho = mean(ab) / (sigma_a sigma_b) = 0.01 / 0.0125 = 0.8 at every step;
+    the NLL of each agent's truth follows in closed form (dx = a / sigma_a, dy = b / sigma_b: k cancels)."""
+    obs, pred, dt = 12, 8, 1 / 15
+    t = np.arange(obs + pred) * dt
+    vel, start = np.array([[1.2, 0.3], [-0.5, 0.9]]), np.array([[0.0, 0.0], [5.0, -2.0]])
+    off = np.array([[0.1, 0.1], [-0.2, -0.05]])
+    k = np.clip(np.arange(obs + pred) - (obs - 1), 0, None)  # future step number, 0 while observed
+    xy = start[:, None] + vel[:, None] * t[None, :, None] + k[None, :, None] * off[:, None]
+    batch = _batch_from_tracks(xy, obs)
     model = registry.get("ctrv")()
-    model.fit(splits.train, splits.val)
-    sig = model.sigma
-    assert sig.shape == (8, 2) and (np.diff(sig[:, 0]) > 0).all() and (np.diff(sig[:, 1]) > 0).all()
-    summ = summarise(evaluate_model(model, splits.test.limit(50), k=5))
-    assert np.isfinite(summ["nll"]).all()
+    model.fit(_Windows(batch), None)
+    steps = np.arange(1, pred + 1)
+    sa, sb = math.sqrt(0.025), math.sqrt(0.00625)
+    # float32 positions of a few metres: residuals good to ~1e-5 m
+    np.testing.assert_allclose(model.sigma, np.stack([sa * steps, sb * steps], 1), rtol=1e-4)
+    np.testing.assert_allclose(model.rho, np.full(pred, 0.8), atol=1e-4)
+    params = model.predict(batch).params[0].double()  # [2, pred, 5]
+    np.testing.assert_allclose(params[..., 2:4].numpy(), np.broadcast_to(model.sigma, (2, pred, 2)), rtol=1e-6)
+    dx, dy, rho = off[:, 0] / sa, off[:, 1] / sb, 0.8
+    want = 0.5 * (dx**2 + dy**2 - 2 * rho * dx * dy) / (1 - rho**2) \
+        + np.log(2 * np.pi * sa * sb * np.sqrt(1 - rho**2))[None] + np.log(steps**2)[:, None]  # [pred, 2]
+    got = metrics.nll(params, batch.pos[0, :, obs:].double(), torch.ones(2, pred, dtype=torch.bool))
+    np.testing.assert_allclose(got.numpy(), want.mean(axis=0), rtol=1e-4)
+    # on curved synthetic tracks the residuals grow with the horizon
+    real = registry.get("ctrv")()
+    real.fit(splits.train, splits.val)
+    assert real.sigma.shape == (8, 2) and (np.diff(real.sigma, axis=0) > 0).all()
 
 
 def test_red_trains_loss_falls_and_beats_zero_motion(splits, tmp_path):

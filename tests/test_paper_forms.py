@@ -217,7 +217,7 @@ def test_learning_curves_command(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["rrnn_vel", "slstm_disp"])
-def test_the_paper_ade_is_the_mean_over_roll_outs_that_feed_back_draws(name):
+def test_the_paper_ade_is_the_mean_over_roll_outs_that_feed_back_draws(name, monkeypatch):
     """evaluate_model's ade/fde are the means of the k sampled roll-outs' errors; each roll-out feeds back its own
     draws, so a sampled path's later steps depend on its earlier draws (it is no independent draw per step)."""
     from trajkit.eval import metrics
@@ -246,12 +246,50 @@ def test_the_paper_ade_is_the_mean_over_roll_outs_that_feed_back_draws(name):
     gt, fm = b.pos[:, :, b.obs_len:][sel], b.mask[:, :, b.obs_len:][sel]
     want = torch.stack([metrics.ade(x[sel], gt, fm) for x in s]).mean(0).numpy()
     np.testing.assert_allclose(rec["ade"].to_numpy(), want, rtol=1e-5, atol=1e-6)
-    # fed back: the mean roll-out from a sampled path's first step differs from the mean roll-out from the mean
+
+    # fed back, with the noise chosen here: none at any step but the first, z0 there
+    from trajkit.models import gaussian, social_lstm
+    from trajkit.models.response_rnn import net as rrnn_net
+
+    def noise_only_first(z0):
+        def roll_noise(shape, sample, generator, like):
+            if not sample or not shape[0]:
+                return None
+            z = torch.zeros((*shape, 2), dtype=like.dtype)
+            z[0] = z0
+            return z
+
+        def draw(params, generator, z=None):  # the last step's own draw: none
+            return gaussian.draw(params, generator, torch.zeros((*params.shape[:-1], 2)) if z is None else z)
+
+        for mod in (social_lstm, rrnn_net):
+            monkeypatch.setattr(mod, "roll_noise", roll_noise)
+        for mod in (social_lstm, rrnn_net, rrnn_model):
+            monkeypatch.setattr(mod, "draw", draw)
+
     with torch.no_grad():
-        mean_path = model.predict(b).params[..., :2]
-    first_moved = (s[:, :, :, 0] - mean_path[None, :, :, 0]).norm(dim=-1)[:, sel]
-    later = (s[:, :, :, -1] - mean_path[None, :, :, -1]).norm(dim=-1)[:, sel]
-    assert float(first_moved.mean()) > 0 and float(later.mean()) > float(first_moved.mean())
+        mean = model.predict(b).params[:, :, :, :2]
+        noise_only_first(torch.zeros(2))
+        zero = model.sample(b, 2, seed=0)
+        z0 = torch.tensor([2.0, -1.5])
+        noise_only_first(z0)
+        moved = model.sample(b, 2, seed=0)
+    torch.testing.assert_close(zero, mean.expand_as(zero), atol=1e-6, rtol=0)  # no noise: the mean roll-out
+    p0 = model.predict(b).params[:, :, 0]  # step 0: the draw mu + L z0 of the first predicted Gaussian
+    first = torch.stack([p0[..., 0] + p0[..., 2] * z0[0],
+                         p0[..., 1] + p0[..., 3] * (p0[..., 4] * z0[0] + torch.sqrt(1 - p0[..., 4] ** 2) * z0[1])], -1)
+    torch.testing.assert_close(moved[:, :, :, 0][:, sel], first.expand_as(moved[:, :, :, 0])[:, sel], atol=1e-5,
+                               rtol=0)
+    # no noise after step 0, yet every later step stays off the mean roll-out (both models predict steps from the
+    # fed-back position, so the offset carries on; independent per-step draws would put the later steps back on
+    # the mean roll-out, offset 0)
+    off = (moved - mean).norm(dim=-1)[:, sel]  # [2, targets, pred_len]
+    assert bool((off[..., 1:] > 0.5 * off[..., :1]).all()) and float(off[..., 0].min()) > 0.1
+    # and the step after it differs from the mean roll-out's step: the network was fed the draw (draws summed along
+    # the path without feeding them back give the same step to float32 rounding, < 1e-6 m here; fed back, each
+    # target's step changes by 8e-5 m or more)
+    step = moved[:, :, :, 1] - moved[:, :, :, 0]
+    assert float((step - (mean[:, :, 1] - mean[:, :, 0])).norm(dim=-1)[:, sel].min()) > 2e-5
 
 
 def test_a_model_saved_before_the_paper_forms_loads_as_what_it_was(tmp_path):

@@ -82,15 +82,22 @@ def test_vectorised_equals_per_agent_reference(cls):
                 continue
             p = params_from_raw(raw)
             unit = model._unit()
-            if model.net.position_output:  # Gaussians of the positions themselves
-                mu, sx = p[:, :2] * model.std_t + model.mean_t, p[:, 2] * model.std_t[0]
-            else:  # of the displacements: means and variances add
+            if model.net.position_output:  # Gaussians of the positions themselves, each axis in its own unit
+                mu = p[:, :2] * model.std_t + model.mean_t
+                sx, sy, rho = p[:, 2] * model.std_t[0], p[:, 3] * model.std_t[1], p[:, 4]
+            else:  # of the displacements, independent steps: means, variances and the covariance add
                 mu = batch.pos[b, i, batch.obs_len - 1] + torch.cumsum(p[:, :2] * unit, dim=0)
-                sx = torch.sqrt(torch.cumsum((p[:, 2] * unit[0]) ** 2, 0))
+                dsx, dsy = p[:, 2] * unit[0], p[:, 3] * unit[1]
+                vx, vy = torch.cumsum(dsx**2, 0), torch.cumsum(dsy**2, 0)
+                sx, sy = torch.sqrt(vx), torch.sqrt(vy)
+                rho = torch.cumsum(p[:, 4] * dsx * dsy, 0) / (sx * sy)
             torch.testing.assert_close(pred[b, i, :, :2], mu, atol=1e-5, rtol=1e-5)
             torch.testing.assert_close(pred[b, i, :, 2], sx, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(pred[b, i, :, 3], sy, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(pred[b, i, :, 4], rho, atol=1e-5, rtol=1e-5)
             checked += 1
         assert checked >= 6
+        assert float(pred[..., 4].abs().max()) > 0.05  # rho is not trivially 0 here: its check can fail
 
 
 def test_displacement_input_moves_with_the_scene():

@@ -11,14 +11,17 @@ from trajkit.cli import main
 
 
 def _report(folder: Path, dataset: str, horizons: list[int], k: int = 20, fde: float = 0.5) -> Path:
-    """A small bench report of the shape `trajkit bench` writes, for ctrv and rrnn_vel."""
+    """A small bench report of the shape `trajkit bench` writes, for ctrv and rrnn_vel. Every figure is distinct and
+    known: ade 0.1 h, fde `fde` h, the mean-feedback pair 0.3 h and 0.7 h, each times 1 (ctrv) or 0.5 (rrnn_vel) and
+    1 (all targets) or 2 (within 5 m); 10 targets in all, 4 within 5 m (rrnn_vel scored one fewer)."""
     results = []
     for h in horizons:
-        for model, scale in (("ctrv", 1.0), ("rrnn_vel", 0.5)):
-            for group, g in (("all", 1.0), ("within 5 m", 2.0)):
+        for model, scale, fewer in (("ctrv", 1.0, 0), ("rrnn_vel", 0.5, 1)):
+            for group, g, n in (("all", 1.0, 10), ("within 5 m", 2.0, 4)):
                 results.append({"model": model, "display": model, "horizon": h, "obs": 20, "dataset": dataset,
-                                "group": group, "agents": 10, "ade": 0.1 * h * scale * g,
-                                "fde": fde * h * scale * g, "ade_mean_fb": 0.0, "fde_mean_fb": 0.0})
+                                "group": group, "agents": n - fewer, "ade": 0.1 * h * scale * g,
+                                "fde": fde * h * scale * g, "ade_mean_fb": 0.3 * h * scale * g,
+                                "fde_mean_fb": 0.7 * h * scale * g})
     folder.mkdir(parents=True)
     (folder / "table1.json").write_text(json.dumps(
         {"results": results, "k": k, "data": f"out/{dataset}", "protocol": "paper", "horizons": horizons,
@@ -36,7 +39,10 @@ def test_reports_merge_into_one_table_with_their_budgets(tmp_path):
     assert "| Model | herd 8 | herd 20 | citr 12 |" in all_part
     assert "| CTRV | 0.80 / 4.00 | 2.00 / 10.00 | 1.20 / 6.00 |" in all_part  # ade 0.1 h, fde 0.5 h
     assert "| RRNN-Vel | 0.40 / 2.00 | 1.00 / 5.00 | 0.60 / 3.00 |" in all_part
-    assert "| CTRV | 1.60 / 8.00 |" in close_part  # within 5 m: twice the overall figures here
+    assert "| CTRV | 1.60 / 8.00 | 4.00 / 20.00 | 2.40 / 12.00 |" in close_part  # within 5 m: twice the figures
+    assert "| RRNN-Vel | 0.80 / 4.00 | 2.00 / 10.00 | 1.20 / 6.00 |" in close_part
+    assert "| targets | 10 | 10 | 10 |" in all_part and "| targets | 4 | 4 | 4 |" in close_part  # the most scored
+    assert "3.60" not in md  # k = 20: the sampled pair, never the mean-feedback one (0.3 h = 3.60 at 12 steps)
     assert "--epochs 3" in md and str(a / "table1.json") in md
 
 
@@ -95,6 +101,8 @@ def test_k_zero_reports_use_the_mean_feedback_pair_and_rows_show_their_targets(t
     zero = _report(tmp_path / "zero", "citr", [12], k=0)
     res = CliRunner().invoke(main, ["table1", str(zero)])
     assert res.exit_code == 0, res.output
-    assert "| CTRV | 0.00 / 0.00 |" in res.output  # ade_mean_fb / fde_mean_fb of the generated report
-    assert "| targets | 10 |" in res.output
+    # k = 0: ade_mean_fb / fde_mean_fb (0.3 h, 0.7 h; the sampled pair would read 1.20 / 6.00)
+    assert "| CTRV | 3.60 / 8.40 |" in res.output and "| RRNN-Vel | 1.80 / 4.20 |" in res.output
+    assert "| CTRV | 7.20 / 16.80 |" in res.output.split("targets: within 5 m")[1]
+    assert "| targets | 10 |" in res.output and "| targets | 4 |" in res.output
     assert res.output.index("| CTRV |") < res.output.index("| RRNN-Vel |")  # the registry's order
