@@ -127,3 +127,11 @@ def test_the_keys_of_the_schema_are_pinned_to_its_version():
                    "min_ade", "min_fde", "ade_mean_fb", "fde_mean_fb", "nll", "col_i", "col_ii", "col_robot"],
         "timing": ["model", "horizon", "obs", "held_out", "cache_dir", "pretrained", "cached", "fit_s", "load_s",
                    "epochs", "train_windows", "val_windows", "train_windows_per_s", "eval_s", "test_windows"]}
+
+
+def test_the_folds_protocol_records_the_scenes_of_each_split(bench):
+    """Issue 25 item 10: under --protocol folds every scene holds a test block, so the report names the scenes each
+    split draws on (not every scene as "the test fold")."""
+    _, out = bench
+    folds = json.loads((out / "table1.json").read_text())["folds"]
+    assert folds == {"train": ["synth/scene0"], "val": ["synth/scene0"], "test": ["synth/scene0"]}

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from trajkit.core import markdown
@@ -136,6 +137,16 @@ def model_code_hash(module: str) -> str:
     return code_hash((module, *TRAINING_MODULES))
 
 
+def split_scenes(splits: Any) -> dict[str, list[str]]:
+    """The scenes (dataset/scene) each split's windows come from: under the folds protocol every scene can hold
+    training, validation and test windows, each in its own block of frames."""
+    def names(ws: Any) -> list[str]:
+        rows = ws.rows
+        return sorted({f"{rows.scene_dataset[c]}/{rows.scene_names[c]}" for c in np.unique(ws.scene)})
+
+    return {"train": names(splits.train), "val": names(splits.val), "test": names(splits.test)}
+
+
 def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], spec: dict[str, Any],
               data_hash: str, code: str = "") -> str:
     """Hash of everything that determines a trained model: its name, resolved config, training settings, window
@@ -239,7 +250,10 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
         ws = load_windows(cfg.data, spec)
         data_hash, hz = ws.data_hash, ws.hz
         for fold in protocols.make_folds(ws, cfg.protocol):
-            folds_used[fold.name or "test fold"] = fold.scenes
+            if fold.name:  # leave-one-out: the scenes held out
+                folds_used[fold.name] = fold.scenes
+            else:  # each table's test fold: a block of every scene, so record which scenes each split draws on
+                folds_used.update(split_scenes(fold.splits))
             caps = [c for c in (QUICK_TEST_WINDOWS if cfg.quick else None, cfg.max_test_windows) if c]
             test = fold.splits.test.limit(min(caps) if caps else None, seed=cfg.seed)
             if len(test) == 0:
