@@ -174,10 +174,8 @@ class GraphInputs:
     roll_act: torch.Tensor | None = None  # [R, Rb] edge activity of the roll-out steps (None: the last given step's)
 
     def run(self, net: Any, **kw: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """net.run on these inputs."""
-        if self.roll_act is not None and kw.get("n_roll", 0):
-            kw["roll_act"] = self.roll_act
-        return net.run(self.plan, self.pos, self.act, self.in_keep, self.in_scale, self.vscale, **kw)
+        """net.run on these inputs (ResponseRNNNet.run: outputs_from, roll, start, keep_state)."""
+        return net.run(self, **kw)
 
 
 def graph_inputs(pos_m: torch.Tensor, mask: torch.Tensor, type_slot: torch.Tensor, robot_next_m: torch.Tensor,

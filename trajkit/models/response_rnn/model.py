@@ -23,7 +23,7 @@ from trajkit.models.response_rnn.graph import (
     node_index,
     type_lookup,
 )
-from trajkit.models.response_rnn.net import ResponseRNNNet
+from trajkit.models.response_rnn.net import ResponseRNNNet, RollOut, Start
 from trajkit.table.batch import (
     Batch,
     Prediction,
@@ -111,22 +111,24 @@ def rollout(net: ResponseRNNNet, batch: Batch, lookup: torch.Tensor, mean: torch
     (`batch.robot_mask`): absent at a step, its edges are off there, whatever `robot_pos` holds."""
     obs, pred = batch.obs_len, batch.pred_len
     b, n = batch.types.shape
-    run_kw: dict[str, Any] = {"outputs_from": obs - 1}
+    outputs_from = obs - 1  # the observed steps from the zero state; outputs from the last one on
+    start: Start | None = None
     if resume is not None:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
                          first=obs - 2, plan_from=1, radius_robot=radius_robot, roll_steps=pred - 1,
                          edge_units=edge_units)
-        run_kw = {"outputs_from": 1, "resume": (1, _mapped(resume[1], _row_maps(resume[0], gi.plan)))}
+        outputs_from, start = 1, Start(_mapped(resume[1], _row_maps(resume[0], gi.plan)), step=1)
     else:
         gi = batch_graph(batch, lookup, net.n_types, mean, std, obs, radius, zero_robot, net.impl, vscale,
                          radius_robot=radius_robot, roll_steps=pred - 1, edge_units=edge_units)
     if shared is not None:  # batch = repeat_batch(shared[0], shared[1]): run the observed steps once
-        run_kw["start"] = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std,
-                                       radius=radius, zero_robot=zero_robot, vscale=vscale,
-                                       radius_robot=radius_robot, edge_units=edge_units)
+        state, out = shared_start(net, shared[0], shared[1], gi, lookup=lookup, mean=mean, std=std, radius=radius,
+                                  zero_robot=zero_robot, vscale=vscale, radius_robot=radius_robot,
+                                  edge_units=edge_units)
+        start = Start(state, out=out)
     vscale = gi.vscale
     robot_roll = ((batch.robot_pos[:, obs + 1 : obs + pred] - mean) / std).transpose(0, 1)
-    raw, fed = gi.run(net, n_roll=pred - 1, robot_roll=robot_roll, sample=sample, generator=generator, **run_kw)
+    raw, fed = net.run(gi, outputs_from, RollOut(pred - 1, robot_roll, sample, generator), start)
     rows, wb, wi = node_index(gi.plan)
     p = params_from_raw(raw[:, rows])  # [P, Nn, 5] standardised
     fed = fed[:, rows]
