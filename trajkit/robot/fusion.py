@@ -267,94 +267,150 @@ class FuseResult:
 def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: int | None = None,
              show_progress: bool = True) -> FuseResult:
     """Run the perception and tracking over every scan of `bag` (a bar on a terminal unless `show_progress` is
-    False); nothing is written here."""
+    False); nothing is written here. Steps: the bag's context (read_context), the scan loop (_Scans), then the
+    tracks as tables (_track_tables) and the metadata."""
     spec = spec or load_spec()
-    ps, tp = spec.perception, spec.topics
     bag = Path(bag)
-    tm = dict.fromkeys(STAGE_NAMES, 0.0)
-    tracker = Tracker(spec.tracking)
-    n_scans = n_points = n_assoc = n_empty = 0
-    last_stamp: int | None = None
     with BagReader(bag) as reader:
-        ctx = read_context(reader, spec)
-        t_lidar_base = ctx.t_base_lidar
-        sensor_base = ctx.t_base_lidar[:3, 3]
-        it = reader.messages([tp.cloud])
-        scans = range(reader.counts.get(tp.cloud, 0))
-        bar = progress(scans, desc="fuse-lidar") if show_progress else scans
-        for i in bar:
+        scans = _Scans(bag, spec, read_context(reader, spec), Tracker(spec.tracking))
+        scans.run(reader, max_scans, show_progress)
+    if scans.n_scans == 0:
+        raise TrajkitError(f"{bag}: topic {spec.topics.cloud}: no non-empty scans to process")
+    ctx, scene = scans.ctx, scene_name(bag)
+    t0_ns = int(ctx.odom.stamps_ns[0])
+    tracks, scan_tracks, dropped, written = _track_tables(scans.tracker, ctx, spec, scene, t0_ns)
+    meta = {
+        "dataset": DATASET,
+        "source": {"bag": str(bag), "topics": asdict(spec.topics), "t0_ns": t0_ns},
+        "frames": {"base": ctx.base, "lidar": ctx.lidar_frame, "camera": ctx.optical_frame, "world": "odometry"},
+        "transforms": {"base_lidar": ctx.t_base_lidar.round(9).tolist(),
+                       "base_camera": ctx.t_base_optical.round(9).tolist()},
+        "perception": asdict(spec.perception),
+        "tracking": asdict(spec.tracking),
+        "counts": {"scans": scans.n_scans, "empty_scans": scans.n_empty, "points": scans.n_points,
+                   "associations": scans.n_assoc, "confirmed_tracks": len(scans.tracker.tracks()),
+                   "written_tracks": written},
+        "dropped": {"tracks_by_class": dropped},
+    }
+    return FuseResult(scene, tracks, scan_tracks, meta, scans.timings, scans.n_scans, scans.n_points)
+
+
+@dataclass
+class _Scans:
+    """fuse_bag's scan loop: each scan read and checked, cropped and rotated into the local frame, ground, clusters,
+    their centres, the camera's classes, one tracker step; with the counts and the time of each stage
+    (STAGE_NAMES)."""
+
+    bag: Path
+    spec: FuseSpec
+    ctx: Context
+    tracker: Tracker
+    timings: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGE_NAMES, 0.0))
+    n_scans: int = 0
+    n_points: int = 0
+    n_assoc: int = 0
+    n_empty: int = 0
+    last_stamp: int | None = None
+
+    def run(self, reader: BagReader, max_scans: int | None, show_progress: bool) -> None:
+        """Every scan of the cloud topic (the first `max_scans` non-empty ones)."""
+        it = reader.messages([self.spec.topics.cloud])
+        scans = range(reader.counts.get(self.spec.topics.cloud, 0))
+        for i in progress(scans, desc="fuse-lidar") if show_progress else scans:
             t0 = time.perf_counter()
             try:
                 _, _, msg = next(it)
             except StopIteration:
                 break
-            t1 = time.perf_counter()
-            stamp = stamp_ns(msg.header)
-            if last_stamp is not None and stamp <= last_stamp:
-                raise TrajkitError(
-                    f"{bag}: topic {tp.cloud}: messages out of order at message {i} "
-                    f"(header stamp {stamp / 1e9:.6f} s after {last_stamp / 1e9:.6f} s)"
-                )
-            last_stamp = stamp
-            if not ctx.odom.covers(stamp):
-                ctx.odom.check_covers(np.array([stamp]), f"{tp.cloud} scan {i} (stamp {stamp / 1e9:.6f} s):")
-            xyz = cloud_to_xyz(msg, f"{bag}: topic {tp.cloud} message {i}")
-            t2 = time.perf_counter()
+            marks = [t0, time.perf_counter()]
+            stamp, xyz = self._decoded(i, msg)
+            marks.append(time.perf_counter())
             if len(xyz) == 0:
-                n_empty += 1
-                if not spec.skip_empty_scans:
-                    raise TrajkitError(
-                        f"{bag}: topic {tp.cloud}: scan {i} at stamp {stamp / 1e9:.6f} s is empty (no finite points); "
-                        "set skip_empty_scans = true in the spec's [pipeline] table to skip such scans"
-                    )
-                tracker.step(stamp, np.zeros((0, 2)), [])
+                self._empty(i, stamp)
                 continue
-            n_scans += 1
-            n_points += len(xyz)
-            pb = poses.apply(t_lidar_base, xyz)
-            pb = pb[crop(pb, ps)]
-            t_wb = ctx.odom.at(np.array([stamp]))[0]
-            local = pb @ t_wb[:3, :3].T
-            t3 = time.perf_counter()
-            obst, h = obstacles(local, ps)
-            t4 = time.perf_counter()
-            op, oh = local[obst], h[obst]
-            labels, sel = cluster(op, ps)
-            t5 = time.perf_counter()
-            sensor_local = (t_wb[:3, :3] @ sensor_base)[:2]
-            cl = summarise(labels, op[sel], oh[sel], sensor_local, ps)
-            t6 = time.perf_counter()
-            classes: list[str | None] = [None] * len(cl)
-            none_votes = np.zeros(len(cl), bool)
-            j = ctx.dets.nearest(stamp, ps.detection_tolerance_s)
-            if j >= 0 and len(cl) and len(ctx.dets.boxes[j]):
-                t_wb_det = ctx.odom.at(ctx.dets.stamps[j : j + 1])[0] if ctx.odom.covers(ctx.dets.stamps[j]) else t_wb
-                # local(scan) -> world -> optical at the detection's stamp
-                t_world_local = poses.se3(np.eye(3), t_wb[:3, 3])
-                t_opt_local = poses.inv(t_wb_det @ ctx.t_base_optical) @ t_world_local
-                boxes, inview = project_boxes(cl, t_opt_local, ctx.k, ctx.d, ctx.width, ctx.height)
-                match = associate(boxes, inview, ctx.dets.boxes[j], ps.assoc_min_score)
-                for c in np.flatnonzero(match >= 0):
-                    classes[c] = ctx.dets.classes[j][match[c]]
-                none_votes = inview & (match < 0)
-                n_assoc += int((match >= 0).sum())
-            t7 = time.perf_counter()
-            # weak votes: the LiDAR shape prior, and "unknown" for a cluster the camera saw but detected nothing on
-            weak = shape_classes(cl, ps)
-            weights = np.where(none_votes, ps.no_detection_vote_weight, ps.shape_vote_weight)
-            weak = [UNKNOWN if nv else w for nv, w in zip(none_votes, weak, strict=True)]
-            tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, weak, weights,
-                         sensor_xy=t_wb[:2, 3] + sensor_local)
-            t8 = time.perf_counter()
-            for name, dt in zip(STAGE_NAMES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7),
-                                strict=True):
-                tm[name] += dt
-            if max_scans is not None and n_scans >= max_scans:
+            self._scan(stamp, xyz, marks)
+            for name, a, b in zip(STAGE_NAMES, marks[:-1], marks[1:], strict=True):
+                self.timings[name] += b - a
+            if max_scans is not None and self.n_scans >= max_scans:
                 break
-    if n_scans == 0:
-        raise TrajkitError(f"{bag}: topic {tp.cloud}: no non-empty scans to process")
-    scene = scene_name(bag)
-    t0_ns = int(ctx.odom.stamps_ns[0])
+
+    def _decoded(self, i: int, msg: Any) -> tuple[int, np.ndarray]:
+        """Scan i's stamp (checked in order and covered by the odometry) and its finite points."""
+        cloud = self.spec.topics.cloud
+        stamp = stamp_ns(msg.header)
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            raise TrajkitError(
+                f"{self.bag}: topic {cloud}: messages out of order at message {i} "
+                f"(header stamp {stamp / 1e9:.6f} s after {self.last_stamp / 1e9:.6f} s)"
+            )
+        self.last_stamp = stamp
+        if not self.ctx.odom.covers(stamp):
+            self.ctx.odom.check_covers(np.array([stamp]), f"{cloud} scan {i} (stamp {stamp / 1e9:.6f} s):")
+        return stamp, cloud_to_xyz(msg, f"{self.bag}: topic {cloud} message {i}")
+
+    def _empty(self, i: int, stamp: int) -> None:
+        """A scan with no finite points: refused, or (skip_empty_scans) a tracker step with no detections."""
+        self.n_empty += 1
+        if not self.spec.skip_empty_scans:
+            raise TrajkitError(
+                f"{self.bag}: topic {self.spec.topics.cloud}: scan {i} at stamp {stamp / 1e9:.6f} s is empty (no "
+                "finite points); set skip_empty_scans = true in the spec's [pipeline] table to skip such scans"
+            )
+        self.tracker.step(stamp, np.zeros((0, 2)), [])
+
+    def _scan(self, stamp: int, xyz: np.ndarray, marks: list[float]) -> None:
+        """One non-empty scan through the perception and the tracker; appends the end of each stage to `marks`."""
+        ps, ctx = self.spec.perception, self.ctx
+        self.n_scans += 1
+        self.n_points += len(xyz)
+        pb = poses.apply(ctx.t_base_lidar, xyz)
+        pb = pb[crop(pb, ps)]
+        t_wb = ctx.odom.at(np.array([stamp]))[0]
+        local = pb @ t_wb[:3, :3].T
+        marks.append(time.perf_counter())
+        obst, h = obstacles(local, ps)
+        marks.append(time.perf_counter())
+        op, oh = local[obst], h[obst]
+        labels, sel = cluster(op, ps)
+        marks.append(time.perf_counter())
+        sensor_local = (t_wb[:3, :3] @ ctx.t_base_lidar[:3, 3])[:2]
+        cl = summarise(labels, op[sel], oh[sel], sensor_local, ps)
+        marks.append(time.perf_counter())
+        classes, none_votes = self._camera_classes(cl, stamp, t_wb)
+        marks.append(time.perf_counter())
+        # weak votes: the LiDAR shape prior, and "unknown" for a cluster the camera saw but detected nothing on
+        weak = shape_classes(cl, ps)
+        weights = np.where(none_votes, ps.no_detection_vote_weight, ps.shape_vote_weight)
+        weak = [UNKNOWN if nv else w for nv, w in zip(none_votes, weak, strict=True)]
+        self.tracker.step(stamp, cl.centre + t_wb[:2, 3], classes, weak, weights, sensor_xy=t_wb[:2, 3] + sensor_local)
+        marks.append(time.perf_counter())
+
+    def _camera_classes(self, cl: Any, stamp: int, t_wb: np.ndarray) -> tuple[list[str | None], np.ndarray]:
+        """The class of each cluster from the nearest-in-time detections (None where none matched), and which
+        clusters the camera saw but detected nothing on."""
+        ps, ctx = self.spec.perception, self.ctx
+        classes: list[str | None] = [None] * len(cl)
+        none_votes = np.zeros(len(cl), bool)
+        j = ctx.dets.nearest(stamp, ps.detection_tolerance_s)
+        if j >= 0 and len(cl) and len(ctx.dets.boxes[j]):
+            t_wb_det = ctx.odom.at(ctx.dets.stamps[j : j + 1])[0] if ctx.odom.covers(ctx.dets.stamps[j]) else t_wb
+            # local(scan) -> world -> optical at the detection's stamp
+            t_world_local = poses.se3(np.eye(3), t_wb[:3, 3])
+            t_opt_local = poses.inv(t_wb_det @ ctx.t_base_optical) @ t_world_local
+            boxes, inview = project_boxes(cl, t_opt_local, ctx.k, ctx.d, ctx.width, ctx.height)
+            match = associate(boxes, inview, ctx.dets.boxes[j], ps.assoc_min_score)
+            for c in np.flatnonzero(match >= 0):
+                classes[c] = ctx.dets.classes[j][match[c]]
+            none_votes = inview & (match < 0)
+            self.n_assoc += int((match >= 0).sum())
+        return classes, none_votes
+
+
+def _track_tables(tracker: Tracker, ctx: Context, spec: FuseSpec, scene: str, t0_ns: int
+                  ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, int], int]:
+    """The confirmed tracks while within output_radius_m of the robot: (world-frame tracks for the stages, the
+    robot from odometry as the controlled agent among them; scan-rate tracks; tracks dropped by class; the number
+    of tracks written)."""
     rows_scan = []
     rows = []
     dropped: dict[str, int] = {}
@@ -363,8 +419,8 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
         label = trk.label
         hist = np.array(trk.history, dtype=np.float64).reshape(-1, 3)
         st = np.array([h[0] for h in trk.history], np.int64)
-        rob = ctx.odom.at(st)[:, :2, 3]  # written only while within output_radius_m of the robot
-        near = np.hypot(hist[:, 1] - rob[:, 0], hist[:, 2] - rob[:, 1]) <= ps.output_radius_m
+        rob = ctx.odom.at(st)[:, :2, 3]
+        near = np.hypot(hist[:, 1] - rob[:, 0], hist[:, 2] - rob[:, 1]) <= spec.perception.output_radius_m
         if not near.any():
             continue
         hist, st = hist[near], st[near]
@@ -386,19 +442,7 @@ def fuse_bag(bag: str | os.PathLike, spec: FuseSpec | None = None, max_scans: in
     scan_tracks = (pd.concat(rows_scan, ignore_index=True) if rows_scan else
                    pd.DataFrame({"stamp_ns": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
                                  "label": np.zeros(0, object), "x": np.zeros(0), "y": np.zeros(0)}))
-    meta = {
-        "dataset": DATASET,
-        "source": {"bag": str(bag), "topics": asdict(tp), "t0_ns": t0_ns},
-        "frames": {"base": ctx.base, "lidar": ctx.lidar_frame, "camera": ctx.optical_frame, "world": "odometry"},
-        "transforms": {"base_lidar": ctx.t_base_lidar.round(9).tolist(),
-                       "base_camera": ctx.t_base_optical.round(9).tolist()},
-        "perception": asdict(ps),
-        "tracking": asdict(spec.tracking),
-        "counts": {"scans": n_scans, "empty_scans": n_empty, "points": n_points, "associations": n_assoc,
-                   "confirmed_tracks": len(tracker.tracks()), "written_tracks": aid - ROBOT_ID - 1},
-        "dropped": {"tracks_by_class": dropped},
-    }
-    return FuseResult(scene, tracks, scan_tracks, meta, tm, n_scans, n_points)
+    return tracks, scan_tracks, dropped, aid - ROBOT_ID - 1
 
 
 def write_outputs(res: FuseResult, out_dir: str | os.PathLike, stages: StageSettings,
