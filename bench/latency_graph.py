@@ -70,7 +70,7 @@ def model(name: str, **config: object):
     return registry.get(name)({**cfg, **config})
 
 
-def candidate_paths(batch: Batch, k: int) -> torch.Tensor:
+def radial_paths(batch: Batch, k: int) -> torch.Tensor:
     """k planned robot futures [k, PRED, 2] from the robot's last observed position: headings spread over the
     circle at 1 m/s (15 Hz)."""
     start = batch.robot_pos[0, batch.obs_len - 1]
@@ -139,7 +139,7 @@ def latency(args: argparse.Namespace) -> None:
     b = crowd_batch(1, 5, OBS, PRED, types=("pedestrian",), seed=1)
     for k in (16, 64):
         bk = repeat_batch(b, k)
-        paths = candidate_paths(b, k)
+        paths = radial_paths(b, k)
         ms = median_ms(lambda m=m, bk=bk, paths=paths: m.predict(bk, robot_future=paths), max(calls // 5, 5), 2)
         print(line(f"ResponseRNN 5 agents 20 steps, {k} candidate robot paths in one call", ms) +
               f"  = {ms / k:.2f} ms per path", flush=True)

@@ -1,6 +1,6 @@
 """Latency of `trajkit plan`'s scoring on the CPU (a benchmark, not a test; issue 13).
 
-What is timed: `trajkit.eval.plan.score_paths` (the predictions for 64 candidate paths plus the keep-course
+What is timed: `trajkit.planning.scoring.score_paths` (the predictions for 64 candidate paths plus the keep-course
 reference, then the cost table) for one window of 20 agents observed 32 steps and predicted 20
 (`trajkit.sim.scenes.crowd_batch`, a robot crossing), three ways:
 
@@ -36,9 +36,10 @@ from collections.abc import Callable
 import torch
 from latency import time_calls  # bench/latency.py: the one timer of the latency benches
 
-from trajkit.eval.plan import candidate_paths, score_paths
-from trajkit.eval.respond import _robot_state
 from trajkit.models import registry
+from trajkit.planning.lattice import lattice_paths
+from trajkit.planning.paths import robot_state
+from trajkit.planning.scoring import score_paths
 from trajkit.sim.scenes import crowd_batch
 from trajkit.table.batch import Batch
 
@@ -96,8 +97,8 @@ def main() -> None:
     args = ap.parse_args()
     side = int(round(args.paths ** 0.5))
     batch: Batch = crowd_batch(1, args.agents, args.obs, args.pred, seed=0)
-    robot = _robot_state(batch, 0)
-    paths = candidate_paths(robot.position, robot.velocity, args.pred, 1.0 / float(batch.hz), side, side)
+    robot = robot_state(batch, 0)
+    paths = lattice_paths(robot.position, robot.velocity, args.pred, 1.0 / float(batch.hz), side, side)
     goal = robot.position + 5.0
     vel, r4, e64 = make_model("rrnn_vel"), make_model("rrnn_vel_r4"), make_model("rrnn_vel_r4_e64")
     vel16, r416, e6416 = make_model("rrnn_vel"), make_model("rrnn_vel_r4"), make_model("rrnn_vel_r4_e64")

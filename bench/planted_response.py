@@ -34,18 +34,13 @@ from pathlib import Path
 import numpy as np
 
 from trajkit.app import train_named
-from trajkit.app.response_eval import (
-    SCENARIOS,
-    make_start,
-    observed_agents,
-    run_eval_response,
-    start_batch,
-    write_planted_table,
-)
+from trajkit.app.response_eval import run_eval_response
+from trajkit.app.response_starts import SCENARIOS, make_start, observed_agents, start_batch
+from trajkit.app.truth_tables import write_planted_table
 from trajkit.core.config import toml_text
-from trajkit.eval.plan import predict_paths
 from trajkit.eval.respond import load_model
 from trajkit.models import registry
+from trajkit.planning.scoring import predict_paths
 from trajkit.sim.behaviour import linear_push
 from trajkit.table.schema import GRID_HZ
 

@@ -24,11 +24,13 @@ ALLOWED = {
     "robot": {"core", "table", "robot"},
     "sim": {"core", "table", "robot", "sim"},
     "models": {"core", "table", "models"},
-    "eval": {"core", "table", "models", "eval"},
-    "app": {"core", "table", "datasets", "robot", "sim", "models", "eval", "app"},
-    "cli": {"core", "table", "datasets", "robot", "sim", "models", "eval", "app", "cli"},
+    "planning": {"core", "table", "models", "planning"},
+    "eval": {"core", "table", "models", "planning", "eval"},
+    "app": {"core", "table", "datasets", "robot", "sim", "models", "planning", "eval", "app"},
+    "cli": {"core", "table", "datasets", "robot", "sim", "models", "planning", "eval", "app", "cli"},
 }
-"""Which layers each layer may import (datasets/robot -> table -> models -> eval -> app -> cli; core below all)."""
+"""Which layers each layer may import (datasets/robot -> table -> models -> planning -> eval -> app -> cli; core below
+all)."""
 
 
 def _modules() -> dict[str, Path]:

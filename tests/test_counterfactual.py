@@ -10,14 +10,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from trajkit.app.response_eval import (
-    SCENARIOS,
-    evaluate_starts,
-    make_start,
-    observed_agents,
-    start_batch,
-    start_paths,
-)
+from trajkit.app.response_eval import evaluate_starts
+from trajkit.app.response_starts import SCENARIOS, make_start, observed_agents, start_batch, start_paths
 from trajkit.cli import main
 from trajkit.eval.counterfactual import score_start
 from trajkit.sim.counterfactual import branch, truth_tracks

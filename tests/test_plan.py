@@ -12,10 +12,11 @@ import torch
 from click.testing import CliRunner
 from helpers_tables import synthetic_tracks
 
+from trajkit.app import plan as plan_mod
 from trajkit.cli import main
-from trajkit.eval import plan as plan_mod
-from trajkit.eval.plan import CostWeights, candidate_paths, lattice, score_paths
 from trajkit.models import registry
+from trajkit.planning.lattice import lattice, lattice_paths
+from trajkit.planning.scoring import CostWeights, score_paths
 from trajkit.sim.scenes import make_batch
 from trajkit.table.schema import write_table
 from trajkit.table.stages import StageSettings, build_table
@@ -26,7 +27,7 @@ OBS, PRED, HZ = 12, 8, 15.0
 
 def test_lattice_geometry():
     p0, v0 = np.array([1.0, 2.0]), np.array([0.0, 1.0])  # heading +y at 1 m/s
-    paths = candidate_paths(p0, v0, PRED, 1 / HZ, turn_rates=3, speeds=2)
+    paths = lattice_paths(p0, v0, PRED, 1 / HZ, turn_rates=3, speeds=2)
     params = lattice(3, 2, 60.0, 1.0)
     assert paths.shape == (6, PRED, 2) and params.shape == (6, 2)
     straight = np.flatnonzero(params[:, 0] == 0)
@@ -41,7 +42,7 @@ def test_lattice_geometry():
                        1.5 / 0.25)
     left = int(np.flatnonzero(params[:, 0] > 0)[0])  # counter-clockwise: heading +y turns toward -x
     assert paths[left, -1, 0] < p0[0]
-    assert candidate_paths(p0, v0, PRED, 1 / HZ).shape == (64, PRED, 2)  # the default 8 x 8
+    assert lattice_paths(p0, v0, PRED, 1 / HZ).shape == (64, PRED, 2)  # the default 8 x 8
 
 
 def _scene(agent: tuple[float, float] | None, pred: int = PRED):
@@ -73,7 +74,7 @@ def test_one_batched_predict_and_goal_straight_ahead(monkeypatch):
 
     monkeypatch.setattr(type(model), "predict", counting)
     b = _scene(None)
-    paths = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), PRED, 1 / HZ)
+    paths = lattice_paths(np.zeros(2), np.array([1.0, 0.0]), PRED, 1 / HZ)
     table, pred = score_paths(model, b, paths, (5.0, 0.0), params=lattice(8, 8, 60.0, 1.0))
     assert calls == [(65, (65, PRED, 2))]  # 64 paths and the keep-course reference, one call
     assert pred.shape == (64, 1, PRED, 5)
@@ -87,7 +88,7 @@ def test_one_batched_predict_and_goal_straight_ahead(monkeypatch):
 def test_an_agent_on_the_straight_path_is_avoided():
     model = _ctrv()
     pred = 20  # 1.33 s: long enough to turn around an agent 1 m ahead
-    paths = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), pred, 1 / HZ)
+    paths = lattice_paths(np.zeros(2), np.array([1.0, 0.0]), pred, 1 / HZ)
     params = lattice(8, 8, 60.0, 1.0)
     weights = CostWeights(safety_m=0.5)
     free, _ = score_paths(model, _scene(None, pred), paths, (5.0, 0.0), weights, params)
@@ -165,7 +166,7 @@ def test_disturbance_is_measured_against_keep_course_with_a_model_that_reads_the
     model.extra["motion_std"] = [0.1, 0.1]
     b = _scene((1.0, 0.5))
     params = lattice(3, 1, 60.0, 1.0)  # -60, 0, +60 deg/s at 1 m/s: the middle one is the keep-course path
-    paths = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), PRED, 1 / HZ, 3, 1)
+    paths = lattice_paths(np.zeros(2), np.array([1.0, 0.0]), PRED, 1 / HZ, 3, 1)
     table = score_paths(model, b, paths, (5.0, 0.0), params=params)[0].set_index("path")
     assert table.loc[1, "disturbance_m"] < 1e-5
     assert table.loc[0, "disturbance_m"] > 1e-5 and table.loc[2, "disturbance_m"] > 1e-5
@@ -174,7 +175,7 @@ def test_disturbance_is_measured_against_keep_course_with_a_model_that_reads_the
 def test_crowding_counts_every_agent_inside_the_radius():
     """Two paths: one passes 0.5 m from one agent, the other 1.0 m from each of three; the closest-agent hinge
     prefers the second, the crowding sum (every agent inside the radius) the first."""
-    from trajkit.eval.plan import cost_table
+    from trajkit.planning.scoring import cost_table
 
     paths = np.zeros((2, 1, 2))
     mean = np.full((2, 3, 1, 2), 50.0)
@@ -196,8 +197,8 @@ def test_a_lookahead_past_the_horizon_holds_the_agents_at_their_last_prediction(
     model = _ctrv()
     pred = 8
     params = lattice(9, 1, 60.0, 1.0)
-    short = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), pred, 1 / HZ, 9, 1)
-    long = candidate_paths(np.zeros(2), np.array([1.0, 0.0]), 45, 1 / HZ, 9, 1)
+    short = lattice_paths(np.zeros(2), np.array([1.0, 0.0]), pred, 1 / HZ, 9, 1)
+    long = lattice_paths(np.zeros(2), np.array([1.0, 0.0]), 45, 1 / HZ, 9, 1)
     weights = CostWeights(safety_m=0.5, disturbance=0.0)
     near, _ = score_paths(model, _scene((3.0, 0.0), pred), short, (6.0, 0.0), weights, params)
     far, pred_g = score_paths(model, _scene((3.0, 0.0), pred), long, (6.0, 0.0), weights, params)

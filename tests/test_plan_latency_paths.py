@@ -12,8 +12,9 @@ import torch
 
 from tests.test_fused import require_kernels
 from tests.test_response_rnn import _mixed_batch, _model
-from trajkit.eval.plan import candidate_paths, predict_paths
 from trajkit.models import registry
+from trajkit.planning.lattice import lattice_paths
+from trajkit.planning.scoring import predict_paths
 from trajkit.sim.scenes import crowd_batch
 from trajkit.table.batch import Batch, repeat_batch, slice_batch
 
@@ -82,7 +83,7 @@ def test_plan_predict_paths_shared_equals_repeated():
     model = _model(registry.get("rrnn_vel"))
     b = crowd_batch(1, 5, 6, 4, extent=5.0, seed=2)
     pos = b.robot_pos[0, b.obs_len - 1].double().numpy()
-    paths = candidate_paths(pos, np.array([1.0, 0.0]), b.pred_len, 1 / 15, 3, 3)
+    paths = lattice_paths(pos, np.array([1.0, 0.0]), b.pred_len, 1 / 15, 3, 3)
     np.testing.assert_allclose(predict_paths(model, b, paths, shared=True),
                                predict_paths(model, b, paths, shared=False), atol=TOL, rtol=0)
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from trajkit.app.closed_loop import LoopSettings, run_episode
+from trajkit.app.closed_loop import run_episode
 from trajkit.cli import main
+from trajkit.planning.loop import LoopSettings
 
 SMALL = LoopSettings(cows=12, approach_m=12.0, max_s=40.0, turn_rates=3, speeds=2)
 
@@ -149,7 +150,7 @@ def test_paired_against_straight_pairs_by_episode():
 
 
 def test_via_paths_go_through_their_waypoint_to_the_goal():
-    from trajkit.app.closed_loop import via_paths
+    from trajkit.planning.loop import via_paths
 
     p, goal = np.array([0.0, 0.0]), np.array([20.0, 0.0])
     routes = via_paths(p, goal, 3, 5.0, 15 * 40)  # 40 s at 1 m/s: long enough to arrive

@@ -13,7 +13,8 @@ import pandas as pd
 import torch
 from click.testing import CliRunner
 
-from trajkit.app.response_eval import SCENARIOS, evaluate_starts, make_start, start_paths
+from trajkit.app.response_eval import evaluate_starts
+from trajkit.app.response_starts import SCENARIOS, make_start, start_paths
 from trajkit.cli import main
 from trajkit.sim.behaviour import linear_push
 from trajkit.sim.counterfactual import branch, follow, truth_tracks
@@ -153,7 +154,8 @@ def test_tiny_training_learns_the_plant_where_the_ablation_cannot(tmp_path):
     from dataclasses import replace
 
     from trajkit.app import train_named
-    from trajkit.app.response_eval import run_eval_response, write_planted_table
+    from trajkit.app.response_eval import run_eval_response
+    from trajkit.app.truth_tables import write_planted_table
     from trajkit.core.config import toml_text
     from trajkit.models import registry
 

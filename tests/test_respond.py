@@ -18,9 +18,9 @@ from matplotlib.patches import Ellipse
 from trajkit.cli import main
 from trajkit.eval.respond import build_paths, load_scenario, predict_responses
 from trajkit.eval.respond_figure import find_background, response_figure
-from trajkit.eval.respond_paths import RobotState, family_path
 from trajkit.models import registry
 from trajkit.models.training import TrainConfig
+from trajkit.planning.paths import RobotState, family_path
 from trajkit.table.schema import write_table
 from trajkit.table.stages import StageSettings, build_table
 from trajkit.table.windows import WindowSpec, build_windows, split_windows

@@ -4,7 +4,7 @@ to a goal on its far side; each policy drives it there while the simulated herd 
 - `straight`: drive at the cruise speed straight at the goal (the baseline);
 - `plan:<model>`: every `replan_s` seconds, `trajkit plan`'s lattice (turn rate x speed arcs, none faster than the
   cruise speed, `lookahead_s` long: beyond the model's horizon every cow is held at its last predicted position)
-  is scored by the model's predicted responses (`trajkit.eval.plan.score_paths`, the safety radius set to the herd's
+  is scored by the model's predicted responses (`trajkit.planning.loop.replan`, the safety radius set to the herd's
   flight zone, each metre of the closest cow inside it costing `safety_weight` metres of progress and, with
   `crowding_weight`, each metre of every cow inside it that much), and the robot drives the cheapest
   arc for `replan_s` seconds (the arc continued past the model's horizon by its own turn rate and speed).
@@ -12,13 +12,13 @@ to a goal on its far side; each policy drives it there while the simulated herd 
 Every policy starts from the same world (same seed, same herd, same noise) and the same observed history (the
 robot driving straight for `obs_len` steps), so the episodes differ only by the policy. Per episode: whether and
 when the goal was reached, the cow-seconds spent inside the robot's flight zone (the intrusions), the distinct cows
-that were intruded on, the closest approach and the planner's time per call.
+that were intruded on, the closest approach and the planner's time per call. The planner (its settings, candidates
+and choice) is `trajkit.planning.loop`; the herd world, the episodes and the report are here.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,53 +26,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from trajkit.app.response_eval import HELD_OUT_SEED, history_batch, model_labels, observed_agents
+from trajkit.app.response_eval import model_labels
+from trajkit.app.response_starts import HELD_OUT_SEED, history_batch, observed_agents
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, write_report
 from trajkit.core.progress import progress
 from trajkit.core.ranges import check_range
-from trajkit.eval.plan import SPEED_RANGE, CostWeights, arcs, lattice, score_paths
 from trajkit.models.base import TrajectoryModel
+from trajkit.planning.loop import CRUISE_MPS, GOAL_RADIUS_M, LoopSettings, replan, straight_path
 from trajkit.sim.counterfactual import HerdReplay, follow
 from trajkit.sim.world import HerdConfig, make_world
 from trajkit.table.schema import GRID_HZ
 
-CRUISE_MPS = 1.0
-GOAL_RADIUS_M = 1.5
 LOOP_SEED = HELD_OUT_SEED + 5_000
 """Episode m uses seed LOOP_SEED + m: held out from training tables and from eval-response's starts."""
-
-
-@dataclass
-class LoopSettings:
-    """One closed-loop experiment: herd size, approach distance, time limit, re-planning period, lattice."""
-
-    cows: int = 40
-    approach_m: float = 18.0
-    max_s: float = 60.0
-    replan_s: float = 1.0
-    safety_weight: float = 1.0
-    crowding_weight: float = 0.0
-    lookahead_s: float = 5.0  # the arcs are scored this far ahead (agents held after the model's horizon)
-    turn_rates: int = 9  # odd: the straight arc is in the lattice
-    speeds: int = 7
-    max_turn_deg_s: float = 60.0
-    via_headings: int = 0  # > 0: also routes via waypoints in this many headings (`via_paths`), a way around a herd
-    via_m: float = 10.0  # the waypoints' distance from the robot
-
-    def check(self) -> None:
-        """Refuse settings that cannot run (a TrajkitError naming the option)."""
-        check_range("loop_cows", self.cows)
-        check_range("max_s", self.max_s)
-        check_range("replan_s", self.replan_s)
-        if self.replan_s < 1.0 / GRID_HZ:  # (the grid rate is the table's: a finer rule than the option's range)
-            raise TrajkitError(f"--replan-s must be at least one grid step ({1 / GRID_HZ:.3f} s), got {self.replan_s}")
-        for name in ("lookahead_s", "via_headings", "via_m", "safety_weight", "crowding_weight"):
-            check_range(name, getattr(self, name))
-        if not (math.isfinite(self.approach_m) and self.approach_m > 0):
-            raise TrajkitError(f"approach_m must be > 0, got {self.approach_m}")
-        CostWeights(safety=self.safety_weight, crowding=self.crowding_weight).check()
 
 
 @dataclass
@@ -121,58 +89,24 @@ def _drive(world: HerdReplay, p0: np.ndarray, points: np.ndarray, cows: list, ro
     return prev, at_goal(prev)
 
 
-VIA_SPAN_DEG = 150.0
-"""The waypoints of `via_paths` span headings within +-75 degrees of the line to the goal."""
-
-
-def via_paths(p: np.ndarray, goal: np.ndarray, headings: int, dist_m: float, steps: int) -> np.ndarray:
-    """Routes [headings, steps, 2] at the cruise speed from `p` to a waypoint `dist_m` away, then on to `goal`
-    (stopping there): the waypoints' bearings evenly spaced over VIA_SPAN_DEG about the bearing of the goal, so a
-    route can go round what lies on the straight line, which no single arc of the lattice does."""
-    d = goal - p
-    base = math.atan2(d[1], d[0])
-    span = math.radians(VIA_SPAN_DEG)
-    bearings = [base] if headings == 1 else list(base + np.linspace(-span / 2, span / 2, headings))
-    out = np.empty((len(bearings), steps, 2))
-    s = np.arange(1, steps + 1) * CRUISE_MPS / GRID_HZ  # arc length along the route
-    for i, b in enumerate(bearings):
-        w = p + dist_m * np.array([math.cos(b), math.sin(b)])
-        pts = np.stack([p, w, goal])
-        seg = np.hypot(*np.diff(pts, axis=0).T)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        out[i, :, 0] = np.interp(s, cum, pts[:, 0])
-        out[i, :, 1] = np.interp(s, cum, pts[:, 1])
-    return out
-
-
-def _straight(p: np.ndarray, goal: np.ndarray, steps: int) -> np.ndarray:
-    """`steps` grid points at the cruise speed toward the goal, stopping on it."""
-    d = goal - p
-    dist = float(np.hypot(*d))
-    u = d / max(dist, 1e-9)
-    s = np.minimum(np.arange(1, steps + 1) * CRUISE_MPS / GRID_HZ, dist)
-    return p[None] + s[:, None] * u[None]
-
-
 def run_episode(m: int, policy: str, model: TrajectoryModel | None, s: LoopSettings, obs_len: int, pred_len: int
                 ) -> Episode:
     """Episode m under `policy` ("straight", or a plan with `model`)."""
     world, start, goal, cfg = _setup(m, s)
     zone = cfg.flight_zone_m
-    weights = CostWeights(safety=s.safety_weight, crowding=s.crowding_weight, safety_m=zone)
+    weights = s.weights(zone)
     cows: list[np.ndarray] = [world.animals()]
-    robot: list[np.ndarray] = [start - (_straight(start, goal, obs_len)[-1] - start)]  # obs_len steps back
-    pos, _ = _drive(world, robot[0], _straight(robot[0], goal, obs_len), cows, robot)
+    robot: list[np.ndarray] = [start - (straight_path(start, goal, obs_len)[-1] - start)]  # obs_len steps back
+    pos, _ = _drive(world, robot[0], straight_path(robot[0], goal, obs_len), cows, robot)
     per_plan = max(1, round(s.replan_s * GRID_HZ))
     limit = int(round(s.max_s * GRID_HZ))
-    ahead = int(round(s.lookahead_s * GRID_HZ))
-    params = lattice(s.turn_rates, s.speeds, s.max_turn_deg_s, CRUISE_MPS / SPEED_RANGE[1])  # fastest = cruise
+    params = s.lattice()  # fastest = cruise
     plan_ms: list[float] = []
     reached_at = None
     while (done := len(robot) - obs_len - 1) < limit:
         per_plan = min(per_plan, limit - done)
         if model is None:
-            points = _straight(pos, goal, per_plan)
+            points = straight_path(pos, goal, per_plan)
         else:
             hist_c = np.stack(cows[-obs_len:], axis=1)
             hist_r = np.stack(robot[-obs_len:])
@@ -180,18 +114,11 @@ def run_episode(m: int, policy: str, model: TrajectoryModel | None, s: LoopSetti
             vel = (hist_r[-1] - hist_r[-2]) * GRID_HZ
             heading = math.atan2(vel[1], vel[0])
             if not len(agents):
-                points = _straight(pos, goal, per_plan)
+                points = straight_path(pos, goal, per_plan)
             else:
                 batch = history_batch(hist_c[agents], hist_r, obs_len, pred_len)
-                steps = max(pred_len, ahead)  # scored; made at least per_plan long, so the chosen one is driven
-                made = max(steps, per_plan)  # as made (an arc continued by its own turn rate and speed)
-                cand = arcs(pos, heading, params, made, 1.0 / GRID_HZ)
-                if s.via_headings:
-                    cand = np.concatenate([cand, via_paths(pos, goal, s.via_headings, s.via_m, made)])
-                t0 = time.perf_counter()
-                table, _ = score_paths(model, batch, cand[:, :steps], goal, weights)
-                plan_ms.append(1000 * (time.perf_counter() - t0))
-                points = cand[int(table["path"].iloc[0]), :per_plan]
+                points, ms = replan(model, batch, pos, heading, goal, params, weights, s, per_plan)
+                plan_ms.append(ms)
         pos, reached = _drive(world, pos, points, cows, robot, goal)
         if reached:
             reached_at = (len(robot) - obs_len - 1) / GRID_HZ

@@ -60,7 +60,7 @@ def plan_cmd(model_dir: str, data: str, scene: str, at: float, goal: str, turn_r
              max_turn_deg: float, safety_m: float, max_speed: float | None, out: str, precision: str) -> None:
     """Rank a lattice of robot paths toward a goal by the model's predicted responses of the agents (progress,
     safety, disturbance): a figure, plan.json and a Markdown table of the best five."""
-    from trajkit.eval.plan import run_plan
+    from trajkit.app.plan import run_plan
 
     click.echo(run_plan(model_dir, data, scene, at, goal, out, turn_rates=turn_rates, speeds=speeds,
                         max_turn_deg_s=max_turn_deg, safety_m=safety_m, precision=precision, max_speed=max_speed))
@@ -82,7 +82,7 @@ def herd_truth_cmd(out: str, cows: int, seeds: int, first_seed: int, duration: f
                    routes: str) -> None:
     """The simulator's ground truth as a canonical table, without sensors: every cow within 10 m of the robot, the
     robot on a random route per world; the training data of models that `trajkit eval-response` judges."""
-    from trajkit.app.response_eval import write_truth_table
+    from trajkit.app.truth_tables import write_truth_table
 
     click.echo(f"wrote {write_truth_table(out, cows, seeds, duration, first_seed, response, routes)}")
 
@@ -99,7 +99,7 @@ def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) ->
     """The planted world's ground truth as a canonical table (trajkit.sim.planted: agents pushed away from the
     robot's next position, the robot on random manoeuvres): the training data of `eval-response --scenario
     planted`."""
-    from trajkit.app.response_eval import write_planted_table
+    from trajkit.app.truth_tables import write_planted_table
 
     click.echo(f"wrote {write_planted_table(out, seeds, duration, first_seed)}")
 
@@ -111,7 +111,7 @@ def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) ->
               help=MODEL_HELP + " Repeat to compare models (one horizon for all).")
 @click.option("--scenario", "scenario_name", default="herd", show_default=True,
               help="herd, herd-small, herd-none, herd-manoeuvres, analytic or planted "
-                   "(trajkit.app.response_eval.SCENARIOS).")
+                   "(trajkit.app.response_starts.SCENARIOS).")
 @click.option("--paths", "n_paths", type=ranged("n_paths"), default=10, show_default=True,
               help="Robot paths per start (>= 3).")
 @click.option("--starts", "n_starts", type=ranged("n_starts"), default=20, show_default=True,
@@ -153,7 +153,8 @@ def plan_loop_cmd(model_dirs: tuple[str, ...], episodes: int, cows: int, max_s: 
                   out: str, precision: str) -> None:
     """The planner in closed loop on the herd simulator: cross the herd to a goal, re-planning every second, against
     driving straight; intrusions into the flight zone, time to goal, planning time."""
-    from trajkit.app.closed_loop import LoopSettings, run_plan_loop
+    from trajkit.app.closed_loop import run_plan_loop
+    from trajkit.planning.loop import LoopSettings
 
     rep = run_plan_loop(list(model_dirs), episodes, out, LoopSettings(cows=cows, max_s=max_s, replan_s=replan_s,
                                                                      safety_weight=safety_weight,

@@ -26,8 +26,8 @@ import pandas as pd
 from scipy.stats import spearmanr
 
 from trajkit.core.errors import TrajkitError
-from trajkit.eval.plan import predict_paths
 from trajkit.models.base import TrajectoryModel
+from trajkit.planning.scoring import predict_paths
 from trajkit.table.batch import Batch
 
 RESOLUTION_M = 1e-4

@@ -3,7 +3,7 @@
 
 Flow: the model's horizon -> the windows of the tables for it -> the window of the scene whose last observed step is
 nearest the asked time, among those with the controlled agent present (`pick_window`) -> candidate robot paths
-(`trajkit.eval.respond_paths`) -> one batched `predict` and one batched `sample` over the window repeated once per
+(`trajkit.planning.paths`) -> one batched `predict` and one batched `sample` over the window repeated once per
 path (`predict_responses`) -> a figure (`trajkit.eval.respond_figure`), a JSON, a long Parquet table and a Markdown
 summary, written as one unit (`write_response`).
 """
@@ -23,9 +23,9 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files
 from trajkit.core.ranges import check_range
-from trajkit.eval.respond_paths import FAMILIES, RobotState, candidate_paths, read_paths_file
 from trajkit.models import pretrained
 from trajkit.models.base import TrajectoryModel, check_rate
+from trajkit.planning.paths import FAMILIES, RobotState, named_paths, read_paths_file, robot_state
 from trajkit.table.batch import Batch, repeat_batch
 from trajkit.table.schema import TrackTable, read_tables
 from trajkit.table.windows import WindowSet, WindowSpec, build_windows, data_hash_of
@@ -124,17 +124,6 @@ def _scene_code(ws: WindowSet, scene: str, source: str) -> int:
         raise TrajkitError(f"{source}: scene {scene!r} is in several datasets; name one of "
                            f"{', '.join(names[c] for c in codes)}")
     return codes[0]
-
-
-def _robot_state(batch: Batch, i: int) -> RobotState:
-    """The controlled agent of window `i` at its last observed step: position, velocity (last two observed
-    positions; None where either is absent), recorded future (None where not recorded at every future step)."""
-    obs = batch.obs_len
-    rp = batch.robot_pos[i].double().numpy()
-    rm = batch.robot_mask[i].numpy()
-    vel = (rp[obs - 1] - rp[obs - 2]) * batch.hz if rm[obs - 2] and rm[obs - 1] else None
-    rec = rp[obs:].copy() if rm[obs:].all() else None
-    return RobotState(position=rp[obs - 1].copy(), velocity=vel, recorded=rec)
 
 
 def pick_window(ws: WindowSet, scene: str, at: float, need_velocity: bool, need_actual: bool,
@@ -240,7 +229,7 @@ def load_scenario(model_dir: str | Path, data: str | Path, scene: str, at: float
     transform = (table.meta.get("transforms") or {}).get(name)
     return Scenario(model=model, batch=batch, dataset=dataset, scene=name,
                     t_last=float((ws.start_frame[i] + spec.obs_len - 1) / ws.hz), asked_t=float(at),
-                    robot=_robot_state(batch, 0), targets=targets, agent_ids=ids, robot_id=robot_id,
+                    robot=robot_state(batch, 0), targets=targets, agent_ids=ids, robot_id=robot_id,
                     transform=transform if isinstance(transform, dict) else None,
                     data_hash_matches=not getattr(model, "data_hash", "") or model.data_hash == ws.data_hash,
                     robot_top_speed=track_top_speed(table.df, name, ws.hz))
@@ -259,10 +248,10 @@ def track_top_speed(df: Any, scene: str, hz: float) -> float | None:
 
 def build_paths(sc: Scenario, names: list[str], paths_file: str | Path | None, turn_deg: float
                 ) -> dict[str, np.ndarray]:
-    """The candidate robot paths of the scenario (`respond_paths.candidate_paths`)."""
+    """The candidate robot paths of the scenario (`planning.paths.named_paths`)."""
     pred_len = sc.batch.pred_len
     from_file = read_paths_file(paths_file, pred_len) if paths_file is not None else None
-    return candidate_paths(names, sc.robot, pred_len, sc.hz, turn_deg, from_file)
+    return named_paths(names, sc.robot, pred_len, sc.hz, turn_deg, from_file)
 
 
 def predict_responses(sc: Scenario, paths: dict[str, np.ndarray], k: int = 20, seed: int = 0) -> Response:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from trajkit.models import registry
+from trajkit.models.arcs import ctrv_arc
 from trajkit.models.base import (
     TrajectoryModel,
     check_config,
@@ -66,18 +67,8 @@ def ctrv_rollout(pos: np.ndarray, mask: np.ndarray, pred_len: int, window: int =
     # last present observed position
     idx = np.where(mask, np.arange(obs)[None, :], -1).max(axis=1)
     last = pos[np.arange(m), np.clip(idx, 0, None)].astype(np.float64)
-    tk = np.arange(1, pred_len + 1, dtype=np.float64)[None, :] * dt
-    straight = np.abs(omega) < 1e-6
-    om = np.where(straight, 1.0, omega)[:, None]
-    th = theta[:, None]
-    v = speed[:, None]
-    x_turn = v / om * (np.sin(th + om * tk) - np.sin(th))
-    y_turn = -v / om * (np.cos(th + om * tk) - np.cos(th))
-    x_line = v * tk * np.cos(th)
-    y_line = v * tk * np.sin(th)
-    s = straight[:, None]
-    out = np.stack([np.where(s, x_line, x_turn), np.where(s, y_line, y_turn)], axis=-1)
-    return out + last[:, None, :]
+    tk = np.arange(1, pred_len + 1, dtype=np.float64) * dt
+    return ctrv_arc(last, theta, omega, speed, tk, straight_below=1e-6)
 
 
 @registry.register("ctrv")

@@ -1,5 +1,6 @@
-"""Candidate robot futures for `trajkit respond`: the recorded one, built-in families extrapolated from the robot's
-last observed velocity, and paths read from a CSV file.
+"""Named candidate robot futures (`trajkit respond`, `eval-response`): the recorded one, built-in families
+extrapolated from the robot's last observed velocity, and paths read from a CSV file; the robot's state they start
+from (`robot_state`) and the keep-course reference the planner's disturbance is measured against (`keep_course`).
 
 A path is `pred_len` planned positions [pred_len, 2] in world metres (the table's frame, x right, y up), one per grid
 step after the last observed step, which is what `TrajectoryModel.predict(batch, robot_future=...)` reads.
@@ -15,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from trajkit.core.errors import TrajkitError
+from trajkit.models.arcs import ctrv_arc
+from trajkit.table.batch import Batch
 
 FAMILIES = ("actual", "keep", "left", "right", "stop", "faster", "slower")
 """Built-in path names: the recorded future, constant velocity, a constant-rate turn left or right, stopping at the
@@ -68,11 +71,25 @@ def family_path(name: str, state: RobotState, pred_len: int, hz: float, turn_deg
         omega = math.radians(turn_deg) / (pred_len / hz) * (1.0 if name == "left" else -1.0)
         if speed < 1e-9 or abs(omega) < 1e-12:
             return p0 + v * steps[:, None]
-        th0 = math.atan2(v[1], v[0])
-        th = th0 + omega * steps
-        return np.stack([p0[0] + speed / omega * (np.sin(th) - math.sin(th0)),
-                         p0[1] - speed / omega * (np.cos(th) - math.cos(th0))], axis=1)
+        return ctrv_arc(p0, math.atan2(v[1], v[0]), omega, speed, steps)
     raise TrajkitError(f"unknown path {name!r}; built-in: {', '.join(FAMILIES)}")
+
+
+def robot_state(batch: Batch, i: int) -> RobotState:
+    """The controlled agent of window `i` at its last observed step: position, velocity (last two observed
+    positions; None where either is absent), recorded future (None where not recorded at every future step)."""
+    obs = batch.obs_len
+    rp = batch.robot_pos[i].double().numpy()
+    rm = batch.robot_mask[i].numpy()
+    vel = (rp[obs - 1] - rp[obs - 2]) * batch.hz if rm[obs - 2] and rm[obs - 1] else None
+    rec = rp[obs:].copy() if rm[obs:].all() else None
+    return RobotState(position=rp[obs - 1].copy(), velocity=vel, recorded=rec)
+
+
+def keep_course(robot: RobotState, pred_len: int, hz: float) -> np.ndarray:
+    """The disturbance reference [pred_len, 2]: the last observed velocity held (respond's `keep`), or holding the
+    position where the velocity is unknown (respond's `stop`)."""
+    return family_path("keep" if robot.velocity is not None else "stop", robot, pred_len, hz, 0.0)
 
 
 def read_paths_file(path: str | Path, pred_len: int) -> dict[str, np.ndarray]:
@@ -131,7 +148,7 @@ def read_paths_file(path: str | Path, pred_len: int) -> dict[str, np.ndarray]:
     return out
 
 
-def candidate_paths(names: list[str], state: RobotState, pred_len: int, hz: float, turn_deg: float,
+def named_paths(names: list[str], state: RobotState, pred_len: int, hz: float, turn_deg: float,
                     from_file: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The paths to compare, in order: each of `names` (a built-in family or a path of the file), then the file's
     paths not named. A name given twice, a file path named like a built-in, or an unknown name is an error."""
