@@ -119,7 +119,7 @@ def main() -> None:
     ap.add_argument("--extra-old", default="", help="extra options for the baseline")
     ap.add_argument("--out", default="out/train_speed")
     a = ap.parse_args()
-    out = Path(a.out)
+    out = Path(a.out).resolve()  # each training runs in its own tree's folder
     out.mkdir(parents=True, exist_ok=True)
     base = worktree(a.baseline, Path(a.worktree))
     head = (f"train_speed: this checkout {source_commit()} against {a.baseline}; {cpu_info()}; torch threads "

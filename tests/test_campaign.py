@@ -34,6 +34,8 @@ def test_converged_when_the_last_third_improves_by_at_most_the_plateau_after_min
     assert not converged(flat, TrainConfig(plateau=0.0, select="rollout_fde"))  # no rule: never
     nll = [{"epoch": i + 1, "rollout_nll": s, "steps": 500} for i, s in enumerate([-1.0, -1.5, -1.5])]
     assert converged(nll, TrainConfig(plateau=0.01, min_steps=1000, select="rollout_nll"))  # a negative metric
+    diverged = _hist([1.0, 0.8, 0.7, 0.65, 0.6, 0.6, float("nan"), float("nan"), float("nan")])
+    assert not converged(diverged, cfg)  # a last third of NaN has not converged (it diverged)
 
 
 def test_the_convergence_rule_is_off_in_the_identity_by_default():
@@ -84,7 +86,8 @@ def test_a_campaign_trains_scores_and_records_each_run(tmp_path, table):
     hist = read_log(tmp_path / "state" / "red@synth_h8_f0_s0" / "model")
     assert rec["steps"] == sum(h["steps"] for h in hist) > 0 and rec["epochs"] == len(hist) <= 2
     assert rec["windows_seen"] == sum(h["train_windows"] for h in hist) and rec["wall_s"] > 0
-    assert rec["converged"] in (True, False) and rec["stopped"] in ("converged", "max_epochs")
+    assert rec["converged"] is (rec["stopped"] == "converged") and rec["stopped"] in ("converged", "max_epochs")
+    assert rec["best_epoch"] == [h for h in hist if h["best"]][-1]["epoch"]  # the epoch whose weights were kept
     assert rec["test"]["fde_mean_fb"] > 0 and rec["commit"] and rec["train_overrides"] == SMALL
     assert not (tmp_path / "state" / "red@synth_h8_f0_s0" / "model" / CHECKPOINT_FILE).exists()
     assert json.loads((tmp_path / "state" / "ctrv@synth_h8_f0_s0" / "run.json").read_text())["converged"] is None
@@ -110,7 +113,8 @@ def test_a_stopped_run_resumes_from_its_checkpoint(tmp_path, table):
     assert "1 resumable" in cp.status(path)
     cp.run_campaign(path)
     hist = read_log(model_dir)
-    assert hist[0]["train_loss"] == first[0]["train_loss"] and len(hist) >= 1
+    assert len(hist) == 2  # epoch 1 from the checkpoint, epoch 2 trained now (max_epochs 2)
+    assert hist[0] == first[0]  # timings included: the epoch was taken over, not trained again
     assert cp.run_state(camp, run, None) == "done"
 
 
@@ -154,3 +158,42 @@ def test_a_run_listed_again_is_trained_once_and_a_missing_table_is_skipped(tmp_p
     r = CliRunner().invoke(main, ["campaign", "run", str(path)])
     assert r.exit_code == 0, r.output
     assert "ctrv@gone_h8_f0_s0: skipped: no table at" in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output
+
+
+def test_a_run_stops_when_converged_before_max_epochs(tmp_path, table):
+    """With a learning rate of 0 the selection metric never moves: the rule stops the run after 3 epochs."""
+    path = _campaign(tmp_path, table, models='["red"]')
+    path.write_text(path.read_text().replace("max_epochs = 2", "max_epochs = 6")
+                    .replace("batch_size = 16 }", "batch_size = 16, lr = 0.0 }"))
+    cp.run_campaign(path)
+    rec = json.loads((tmp_path / "state" / "red@synth_h8_f0_s0" / "run.json").read_text())
+    assert (rec["epochs"], rec["stopped"], rec["converged"]) == (3, "converged", True)
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ('models = ["red", "ctrv"]', "models = []", "hold no run"),
+    ("batch_size = 16 }", 'batch_size = 16, select = "val_loss" }', "never the teacher-forced loss"),
+])
+def test_empty_campaigns_and_a_teacher_forced_selection_are_refused(tmp_path, table, old, new, message):
+    path = _campaign(tmp_path, table)
+    path.write_text(path.read_text().replace(old, new))
+    for cmd in ("run", "status"):
+        r = CliRunner().invoke(main, ["campaign", cmd, str(path)])
+        assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, r.output
+
+
+def test_a_run_that_fails_is_recorded_and_the_others_go_on(tmp_path, table):
+    """A run that cannot train (here: a table of one 3 s scene, too short for a 12 + 8 window) is one line, its
+    error in RUN/failed.json, and the next run still trains."""
+    short = tmp_path / "short"
+    write_table(synthetic_table(n_scenes=1, n_agents=3, duration_s=3, seed=1), short / "t.parquet")
+    path = _campaign(tmp_path, table, models='["ctrv"]')
+    path.write_text(path.read_text().replace(f'datasets = {{ synth = "{table}" }}',
+                                             f'datasets = {{ short = "{short}", synth = "{table}" }}'))
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "ctrv@short_h8_f0_s0: failed: " in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output
+    failed = json.loads((tmp_path / "state" / "ctrv@short_h8_f0_s0" / cp.FAILED_FILE).read_text())
+    assert failed["id"] == "ctrv@short_h8_f0_s0" and "windows" in failed["error"]
+    out = CliRunner().invoke(main, ["campaign", "status", str(path)]).output
+    assert "| ctrv@short_h8_f0_s0 | 1 | failed |" in out and "1 failed" in out

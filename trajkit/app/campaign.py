@@ -41,6 +41,7 @@ from trajkit.table.windows import HORIZONS, spec_for_horizon
 
 LOCK_FILE = "campaign.lock"
 RUN_FILE = "run.json"
+FAILED_FILE = "failed.json"  # a run that could not train or score: its error (retried by the next campaign run)
 
 
 @dataclass
@@ -131,11 +132,14 @@ def load_campaign(path: str | Path) -> Campaign:
     runs: list[Run] = []
     for i, g in enumerate(grids):
         runs += _grid_runs(parse(Grid, g, str(path), f"grid {i + 1}"), f"{path}: [[grid]] {i + 1}")
+    if not runs:
+        raise TrajkitError(f"{path}: the grids hold no run (a grid with empty models, datasets, horizons, seeds or "
+                           "folds is the empty product)")
     runs.sort(key=lambda r: r.tier)  # (stable: each tier keeps its listed order)
     first: dict[str, Run] = {}
     for r in runs:  # a run listed again (tier 2 repeats tier 1's seed 0) is the same run, trained once
-        if r.id in first and first[r.id].train != r.train:
-            raise TrajkitError(f"{path}: run {r.id} is listed twice with different train settings")
+        if r.id in first and (first[r.id].train, first[r.id].data) != (r.train, r.data):
+            raise TrajkitError(f"{path}: run {r.id} is listed twice with different tables or train settings")
         first.setdefault(r.id, r)
     return Campaign(path, cfg, list(first.values()))
 
@@ -153,6 +157,9 @@ def _grid_runs(g: Grid, where: str) -> list[Run]:
     if clash:
         raise TrajkitError(f"{where}: train key(s) {', '.join(sorted(clash))} are set by the campaign itself")
     TrainConfig.from_dict(dict(g.train), source=where, section="train")  # typed check of the overrides
+    if g.train.get("select") == "val_loss":
+        raise TrajkitError(f"{where}: train.select = \"val_loss\": a campaign keeps and stops by a roll-out metric, "
+                           "never the teacher-forced loss alone")
     if "max_train_windows" in g.train and not g.cap_reason.strip():
         raise TrajkitError(f"{where}: train.max_train_windows caps the training windows; say why in cap_reason")
     if not g.datasets:
@@ -176,13 +183,35 @@ def _lock(out: Path) -> dict[str, Any] | None:
     return lock
 
 
+def _take_lock(out: Path) -> None:
+    """Hold `out/campaign.lock` for this process: created exclusively (two runners started at once cannot both
+    get it); a lock left by a process that is gone is taken over; a live runner's is an error."""
+    path = out / LOCK_FILE
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            live = _lock(out)
+            if live is not None:
+                raise TrajkitError(f"{path}: campaign already running (process {live['pid']}, run "
+                                   f"{live.get('run')}); stop it first or wait") from None
+            path.unlink(missing_ok=True)  # a stopped runner's: take it over
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump({"pid": os.getpid(), "run": None, "since": datetime.now(UTC).isoformat()}, f)
+        return
+    raise TrajkitError(f"{path}: could not take the campaign lock (another runner took it at the same moment)")
+
+
 def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
-    """done, running, stopped (a checkpoint to resume from) or left."""
+    """done, running, failed (its error in RUN/failed.json), stopped (a checkpoint to resume from) or left."""
     d = camp.out / run.id
     if (d / RUN_FILE).is_file():
         return "done"
     if lock is not None and lock.get("run") == run.id:
         return "running"
+    if (d / FAILED_FILE).is_file():
+        return "failed"
     return "stopped" if (d / "model" / CHECKPOINT_FILE).is_file() else "left"
 
 
@@ -239,13 +268,14 @@ def status(path: str | Path) -> str:
                      "wall_h": round((rec["wall_s"] if rec else _wall(hist)) / 3600, 2),
                      "converged": rec.get("converged") if rec else "",
                      "test_fde": (rec.get("test", {}).get("fde_mean_fb") if rec else "")})
-    counts = {s: states.count(s) for s in ("done", "running", "stopped", "left")}
+    counts = {s: states.count(s) for s in ("done", "running", "failed", "stopped", "left")}
     left = len(camp.runs) - counts["done"]
     eta = ("unknown (no run has trained yet)" if left and unknown == left else
            f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else ""))
     head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}): {counts['done']} done, "
-            f"{counts['running']} running, {counts['stopped'] + counts['left']} left "
-            f"({counts['stopped']} resumable); estimated time left {eta}\n\n")
+            f"{counts['running']} running, {counts['stopped'] + counts['left'] + counts['failed']} left "
+            f"({counts['stopped']} resumable, {counts['failed']} failed: RUN/{FAILED_FILE}); estimated time left "
+            f"{eta}\n\n")
     return head + markdown.table(list(rows[0]), [list(r.values()) for r in rows])
 
 
@@ -257,22 +287,25 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
     the runs whose id contains it), resuming a stopped one from its checkpoint. Returns a summary."""
     camp = load_campaign(path)
     out = ensure_writable_dir(camp.out)
-    lock = _lock(out)
-    if lock is not None and lock.get("pid") != os.getpid():
-        raise TrajkitError(f"{out / LOCK_FILE}: campaign already running (process {lock['pid']}, run "
-                           f"{lock.get('run')}); stop it first or wait")
-    todo = [r for r in camp.runs if run_state(camp, r, None) != "done" and (only is None or only in r.id)]
-    if max_runs is not None:
-        todo = todo[:max_runs]
-    lines = []
+    _take_lock(out)
     try:
+        todo = [r for r in camp.runs if run_state(camp, r, None) != "done" and (only is None or only in r.id)]
+        if max_runs is not None:
+            todo = todo[:max_runs]
+        lines = []
         for run in todo:
             if not Path(run.data).exists():  # a table not built yet: the other runs go on
                 lines.append(f"{run.id}: skipped: no table at {run.data} (how to build it: {camp.path})")
                 continue
             write_text_atomic(out / LOCK_FILE, json.dumps({"pid": os.getpid(), "run": run.id,
                                                            "since": datetime.now(UTC).isoformat()}))
-            rec = train_and_score(camp, run)
+            try:
+                rec = train_and_score(camp, run)
+            except TrajkitError as e:  # this run cannot train or score (e.g. no windows at its horizon): say so
+                write_text_atomic(out / run.id / FAILED_FILE, json.dumps({"id": run.id, "error": str(e)}) + "\n")
+                lines.append(f"{run.id}: failed: {e}")
+                continue
+            (out / run.id / FAILED_FILE).unlink(missing_ok=True)
             fde = rec["test"].get("fde_mean_fb")
             lines.append(f"{run.id}: {rec['stopped']}; {rec['epochs']} epochs, {rec['steps']} steps, "
                          f"{rec['wall_s'] / 60:.1f} min; test FDE (mean feedback) "
@@ -306,7 +339,8 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
     overall = next((r for r in ev["rows"] if r.get("group", "all") == "all"), ev["rows"][0] if ev["rows"] else {})
     learned = bool(hist)
     conv = bool(hist[-1].get("converged")) if learned else None
-    best = min(hist, key=lambda h: _select_value(h)) if learned else {}
+    kept = [h for h in hist if h.get("best")]
+    best = kept[-1] if kept else {}  # the epoch whose weights were kept
     rec = {"id": run.id, "tier": run.tier, "model": run.model, "dataset": run.dataset, "data": run.data,
            "horizon": run.horizon, "obs": spec.obs_len, "fold": run.fold, "seed": run.seed,
            "train_overrides": dict(run.train), "epochs": len(hist),
@@ -316,13 +350,8 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
            "converged": conv,
            "stopped": ("converged" if conv else "max_epochs") if learned else "fitted (no optimiser)",
            "select": best.get("select"), "best_epoch": best.get("epoch"),
-           "best_select_value": _select_value(best) if best else None,
+           "best_select_value": best.get(best.get("select") or "val_loss") if best else None,
            "rule": {"max_epochs": c.max_epochs, "min_steps": c.min_steps, "plateau": c.plateau},
            "test": overall, "commit": source_commit(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     write_text_atomic(d / RUN_FILE, json.dumps(rec, indent=2) + "\n")
     return rec
-
-
-def _select_value(h: dict[str, Any]) -> float:
-    v = h.get(h.get("select") or "val_loss")
-    return float(v) if isinstance(v, int | float) else math.inf

@@ -237,13 +237,15 @@ def load_scenario(model_dir: str | Path, data: str | Path, scene: str, at: float
 
 def track_top_speed(df: Any, scene: str, hz: float) -> float | None:
     """The controlled agent's fastest speed (m/s) over consecutive grid frames of its track in `scene` (the
-    planner's lattice stays within it); None without a controlled agent or two consecutive frames."""
+    planner's lattice stays within it); None without a controlled agent, two consecutive frames or any motion
+    (a robot that never moved sets no cap: the lattice keeps its reference speeds)."""
     g = df[(df["scene"] == scene) & df["controlled"]].sort_values("frame")
     f, xy = g["frame"].to_numpy(), g[["x", "y"]].to_numpy(np.float64)
     step = np.diff(f) == 1
     if not step.any():
         return None
-    return float(np.hypot(*np.diff(xy, axis=0)[step].T).max() * hz)
+    top = float(np.hypot(*np.diff(xy, axis=0)[step].T).max() * hz)
+    return top if top > 0 else None
 
 
 def build_paths(sc: Scenario, names: list[str], paths_file: str | Path | None, turn_deg: float

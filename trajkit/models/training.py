@@ -155,10 +155,10 @@ def converged(history: list[dict[str, Any]], cfg: TrainConfig) -> bool:
     n = len(history)
     if cfg.plateau <= 0 or n < 3 or sum(int(h.get("steps", 0)) for h in history) < cfg.min_steps:
         return False
-    scores = [rollout_val.value(h, cfg.select) for h in history]
+    scores = [rollout_val.value(h, cfg.select) for h in history]  # (inf where missing or not finite)
     recent = max(1, round(n / 3))
     before, last = min(scores[:-recent]), min(scores[-recent:])
-    if not math.isfinite(before):
+    if not (math.isfinite(before) and math.isfinite(last)):  # a last third that diverged (NaN) has not converged
         return False
     return last > before - cfg.plateau * abs(before)
 
@@ -367,7 +367,7 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
     for epoch in range(run.start_epoch, cfg.epochs):
         if cfg.patience and run.bad_epochs >= cfg.patience:  # patience 0: no early stopping (the paper)
             break
-        if run.history and run.history[-1].get("converged"):  # (a converged run resumed)
+        if converged(run.history, cfg):  # a converged run resumed (by this run's rule: a resume may change it)
             break
         t0 = time.perf_counter()
         train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)
