@@ -92,8 +92,9 @@ def card_markdown(card: dict[str, Any]) -> str:
                ["collisions Col-I / Col-II / robot", f"{v('col_i')} / {v('col_ii')} / {v('col_robot')}"]]
     half = card.get("half_precision")
     note = ("" if not half else f"\nfloat16 weights change the mean-feedback ADE / FDE by "
-            f"{1000 * half['ade_change_m']:.3f} / {1000 * half['fde_change_m']:.3f} mm ({half['windows']} windows of "
-            f"the {half['measured_on']}).\n")
+            f"{1000 * half['ade_change_m']:.3f} / {1000 * half['fde_change_m']:.3f} mm on the mean (at most "
+            f"{1000 * half['max_target_fde_change_m']:.3f} mm of one target's FDE; {half['windows']} windows of the "
+            f"{half['measured_on']}); the test figures above are the float32 weights'.\n")
     return (f"# {card['name']}\n\n{card['display_name']} trained by the campaign run `{card['run']}`; load it with "
             f"`trajkit.load(\"{card['name']}\")` or `--model-dir {card['name']}`.\n\n"
             + md_table(["", ""], rows, fmt=str) + f"\nTest split ({t.get('agents', '–')} targets; metres):\n\n"
@@ -144,6 +145,7 @@ def package_run(run_dir: str | Path, name: str | None = None, half: bool = False
                 "best_select_value": run.get("best_select_value"), "rule": run.get("rule"),
                 "generative": bool(cls.generative), "k": ev.get("k"), "robot_future": ev.get("robot_future"),
                 "test": {k: run.get("test", {}).get(k) for k in TEST_KEYS},
+                "test_precision": "float32",  # the campaign's evaluation; half_precision gives float16's change
                 "num_params": int(sum(v.numel() for v in state.values() if v.is_floating_point())),
                 "precision": "float16" if half else "float32", "half_precision": change if half else None,
                 "commit": run.get("commit"), "trained": run.get("finished"),
