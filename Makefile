@@ -27,9 +27,12 @@ setup: $(BIN)/.installed
 demo: setup
 	$(BIN)/trajkit demo --out $(OUT)/demo
 
+# the suite on every core (pytest-xdist; one torch thread per worker, tests/conftest.py), a test file per worker so
+# its module fixtures are built once; TEST_WORKERS=0 runs it in this process
+TEST_WORKERS ?= auto
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 lint: setup
 	$(BIN)/ruff check .

@@ -129,7 +129,7 @@ def test_evaluation_records_carry_the_collisions():
     assert got[("s1", 0)][:2] == (1.0, 0.0) and np.isnan(got[("s1", 1)][2])
     rec = evaluate_model(_Fixed(), _One(_scene_batch()), k=5, robot_radius=0.3)
     assert rec["col_robot"].iloc[:3].tolist() == [0.0, 0.0, 0.0]
-    with pytest.raises(TrajkitError, match="--robot-radius must be a positive"):
+    with pytest.raises(TrajkitError, match="--robot-radius must be > 0 m"):
         evaluate_model(_Fixed(), _One(_scene_batch()), robot_radius=0.0)
 
 

@@ -225,7 +225,7 @@ def test_real_dut_table_at_15_hz_through_the_bench_with_close_range(dut_root, tm
     r = _cli("run", "dut", "--root", dut_root, "--out", tmp_path / "t")
     assert r.exit_code == 0, r.output
     r = _cli("bench", "--data", tmp_path / "t", "--models", "ctrv,red", "--quick", "--horizons", "12", "--k", "0",
-             "--out", tmp_path / "b")
+             "--epochs", "1", "--max-train-windows", "128", "--out", tmp_path / "b")  # (RED: a small real training)
     assert r.exit_code == 0, r.output
     assert "within 5 m" in r.output and "within 2 m" in r.output
     rep = json.loads((tmp_path / "b" / "table1.json").read_text())

@@ -65,7 +65,11 @@ def test_train_then_evaluate(data, tmp_path):
 
 
 def test_bench_quick_prints_table1_and_caches(data, tmp_path):
-    args = ["bench", "--models", "all", "--data", str(data), "--horizons", "8", "--quick", "--out", str(tmp_path)]
+    # every registered model through bench and its cache, each on a small budget (one epoch of 64 windows, 32 test
+    # windows, 2 draws): the point is that every row is trained, scored and cached, not how well
+    args = ["bench", "--models", "all", "--data", str(data), "--horizons", "8", "--quick", "--epochs", "1",
+            "--max-train-windows", "64", "--max-val-windows", "32", "--max-test-windows", "32", "--k", "2",
+            "--out", str(tmp_path)]
     r = _run(*args)
     assert r.exit_code == 0, r.output
     for name in registry.names():
