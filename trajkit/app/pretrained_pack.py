@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import atomic_dir, atomic_path, write_text_atomic
+from trajkit.core.io import atomic_dir, atomic_path, read_json_object, write_text_atomic
 from trajkit.core.markdown import table as md_table
 from trajkit.eval.evaluation import evaluate_model
 from trajkit.models import pretrained, registry
@@ -35,16 +35,8 @@ TEST_KEYS = ("ade", "fde", "ade_mean_fb", "fde_mean_fb", "min_ade", "min_fde", "
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
-    """A JSON object the run must hold; an error naming it and what it means when it is missing."""
-    try:
-        out = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise TrajkitError(f"{path}: missing: {what}") from None
-    except json.JSONDecodeError as e:
-        raise TrajkitError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(out, dict):
-        raise TrajkitError(f"{path}: not a JSON object")
-    return out
+    """A JSON object the run must hold (`core.io.read_json_object`: an error naming it and what it means)."""
+    return read_json_object(path, what)
 
 
 def default_name(run: dict[str, Any]) -> str:

@@ -216,3 +216,18 @@ def write_report(out_dir: str | os.PathLike, markdown: str, report: dict[str, An
         (stage / "report.json").write_text(json.dumps(json_safe(report), indent=1))
 
     return publish_files(out_dir, [Path(n) for n in names], build)
+
+
+def read_json_object(path: str | os.PathLike, missing: str) -> dict[str, Any]:
+    """The JSON object in `path`; one TrajkitError naming the file when it is absent (with `missing`, what that
+    means), not valid JSON or not an object."""
+    path = Path(path)
+    try:
+        out = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise TrajkitError(f"{path}: missing: {missing}") from None
+    except json.JSONDecodeError as e:
+        raise TrajkitError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(out, dict):
+        raise TrajkitError(f"{path}: not a JSON object")
+    return out

@@ -13,7 +13,6 @@ Anything else is one error that lists the known names.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 
 from trajkit.core import resources
 from trajkit.core.errors import TrajkitError
+from trajkit.core.io import read_json_object
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel, read_model_meta
 from trajkit.table.windows import spec_for_horizon
@@ -54,16 +54,7 @@ def shipped(where: str | Path | None = None) -> dict[str, Path]:
 
 def read_card(folder: str | Path) -> dict[str, Any]:
     """The card.json of a pretrained folder; an error naming it when missing or malformed."""
-    path = Path(folder) / CARD_JSON
-    try:
-        card = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise TrajkitError(f"{folder}: no {CARD_JSON}: not a pretrained model folder") from None
-    except json.JSONDecodeError as e:
-        raise TrajkitError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(card, dict):
-        raise TrajkitError(f"{path}: not a JSON object")
-    return card
+    return read_json_object(Path(folder) / CARD_JSON, "not a pretrained model folder")
 
 
 def folder_bytes(folder: str | Path) -> int:
