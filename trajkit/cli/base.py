@@ -95,11 +95,12 @@ def main() -> None:
 # --- pipelines --------------------------------------------------------------------------------------------------
 
 
-def _csv_list(value: str | None) -> list[str] | None:
+def csv_list(value: str | None) -> list[str] | None:
+    """A comma-separated option as its non-empty items (None when not given)."""
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
 
-def _executor_options(executor_help: str) -> Any:
+def executor_options(executor_help: str) -> Any:
     """--executor, --workers and --ray-address of the commands whose units of work (sources, bags) run on trajkit's
     executors (trajkit.core.executors)."""
 
@@ -116,7 +117,7 @@ def _executor_options(executor_help: str) -> Any:
     return deco
 
 
-def _precision_option(f: Any) -> Any:
+def precision_option(f: Any) -> Any:
     """--precision of the commands that predict responses with a trained model (bfloat16: ResponseRNN only)."""
     return click.option("--precision", type=click.Choice(["float32", "bfloat16"]), default="float32",
                         show_default=True,

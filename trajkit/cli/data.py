@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import _csv_list, _executor_options, main, ranged, simulate
+from trajkit.cli.base import csv_list, executor_options, main, ranged, simulate
 
 
 @main.command("run")
@@ -19,7 +19,7 @@ from trajkit.cli.base import _csv_list, _executor_options, main, ranged, simulat
 @click.option("--skip-missing", is_flag=True, help="Skip listed scenes that are missing (counted in metadata).")
 @click.option("--on-bad-line", type=click.Choice(["error", "skip"]), default=None,
               help="Malformed lines: stop with an error naming the line (default) or skip and count them.")
-@_executor_options("Where sources are read: in this process, or one source per task on a local process pool or as "
+@executor_options("Where sources are read: in this process, or one source per task on a local process pool or as "
                    "Ray tasks (the same table bytes).")
 @click.option("--resume", is_flag=True,
               help="Reuse the sources a failed process or ray run kept under OUT/.partials/ whose input and code "
@@ -33,7 +33,7 @@ def run_cmd(spec: str, root: str, out: str, scenes: str | None, skip_missing: bo
     from trajkit.datasets.registry import get_reader
 
     t0 = time.perf_counter()
-    path, table = run_pipeline_table(spec, root, out, scenes=_csv_list(scenes), skip_missing=skip_missing,
+    path, table = run_pipeline_table(spec, root, out, scenes=csv_list(scenes), skip_missing=skip_missing,
                                      executor=executor, workers=workers, ray_address=ray_address, resume=resume,
                                      say=lambda line: click.echo(line, err=True), on_bad_line=on_bad_line)
     m = table.meta
@@ -118,7 +118,7 @@ def simulate_herd_cmd(out: str, cows: int, duration: float, seed: int, beams: st
 @click.option("--out", "out", required=True, type=click.Path(),
               help="output folder: <scene>.parquet and scan_rate/<scene>.parquet per bag")
 @click.option("--spec", default=None, type=click.Path(), help="pipeline spec (default pipelines/arath.toml)")
-@_executor_options("Where bags are fused: in this process, bag after bag, or one bag per task on a local process "
+@executor_options("Where bags are fused: in this process, bag after bag, or one bag per task on a local process "
                    "pool or as Ray tasks (the same bytes).")
 def fuse_lidar_cmd(bags: tuple[str, ...], bag_dir: str | None, out: str, spec: str | None, executor: str,
                    workers: int | None, ray_address: str | None) -> None:

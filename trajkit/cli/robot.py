@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import MODEL_HELP, _csv_list, _precision_option, main, ranged, simulate
+from trajkit.cli.base import MODEL_HELP, csv_list, main, precision_option, ranged, simulate
 
 
 @main.command("respond")
-@_precision_option
+@precision_option
 @click.option("--model-dir", "--model", "model_dir", required=True, type=click.Path(path_type=str),
               help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
@@ -33,12 +33,12 @@ def respond_cmd(model_dir: str, data: str, scene: str, at: float, paths: str, pa
     a figure, the predictions and a Markdown summary."""
     from trajkit.eval.respond import run_respond
 
-    click.echo(run_respond(model_dir, data, scene, at, out, paths=_csv_list(paths) or [], paths_file=paths_file, k=k,
+    click.echo(run_respond(model_dir, data, scene, at, out, paths=csv_list(paths) or [], paths_file=paths_file, k=k,
                            turn_deg=turn_deg, root=root, seed=seed, precision=precision))
 
 
 @main.command("plan")
-@_precision_option
+@precision_option
 @click.option("--model-dir", "--model", "model_dir", required=True, type=click.Path(path_type=str),
               help=MODEL_HELP)
 @click.option("--data", required=True, type=click.Path(path_type=str), help="Table folder (or one table file).")
@@ -105,7 +105,7 @@ def planted_truth_cmd(out: str, seeds: int, first_seed: int, duration: float) ->
 
 
 @main.command("eval-response")
-@_precision_option
+@precision_option
 @click.option("--model-dir", "--model", "model_dirs", required=True, multiple=True,
               type=click.Path(path_type=str),
               help=MODEL_HELP + " Repeat to compare models (one horizon for all).")
@@ -127,7 +127,7 @@ def eval_response_cmd(model_dirs: tuple[str, ...], scenario_name: str, n_paths: 
 
 
 @main.command("plan-loop")
-@_precision_option
+@precision_option
 @click.option("--model-dir", "--model", "model_dirs", multiple=True, type=click.Path(path_type=str),
               help=MODEL_HELP + " Repeat for several (none: the straight baseline only).")
 @click.option("--episodes", type=ranged("episodes"), default=10, show_default=True,

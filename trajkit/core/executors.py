@@ -126,7 +126,8 @@ def noop_task(*args: Any) -> tuple[str, None]:
     return "ok", None
 
 
-def _one_line(text: str) -> str:
+def one_line(text: str) -> str:
+    """`text` on one line (a worker's multi-line error as the one line a user is shown)."""
     return " ".join(text.split("\n"))
 
 

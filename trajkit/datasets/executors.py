@@ -31,11 +31,11 @@ from typing import Any
 from trajkit.core.errors import TrajkitError
 from trajkit.core.executors import (
     EXECUTORS,
-    _one_line,
     check_executor,
     in_folder,
     map_tasks,
     noop_task,
+    one_line,
     outcome,
     run_tasks,
 )
@@ -150,7 +150,7 @@ def read_sources(reader: DatasetReader, root: Path, scenes: list[str], settings:
         first = min(errors)  # the first failing source in the local order
         kept = (f" ({len(parts)} other source(s) kept in {store.folder}: fix it and rerun with --resume)"
                 if store is not None and parts else "")
-        raise TrajkitError(f"source {scenes[first]}: {_one_line(errors[first])}{kept}")
+        raise TrajkitError(f"source {scenes[first]}: {one_line(errors[first])}{kept}")
     ordered = [parts[i] for i in range(len(scenes))]  # gathered in the local order
     tracks = [t for p in ordered for t in tracks_of(p.table)]
     return ReadResult(tracks=tracks, meta=merge_meta([p.meta for p in ordered], reader.name))

@@ -44,9 +44,9 @@ from trajkit.table.schema import (
     AGENT_TYPES,
     GRID_HZ,
     TrackTable,
-    _is_sorted,
     frame_of,
     grid_hz_of,
+    is_sorted,
     open_table,
     table_files,
     validate_frame,
@@ -313,7 +313,7 @@ def _scan_file(path: Path, fi: int, spec: WindowSpec) -> tuple[TrackTable, list[
         if len(datasets) > 1:
             raise TrajkitError(f"{source}: rows of several datasets ({', '.join(map(str, datasets))}) under one name")
         frame, aid, fold = df["frame"].to_numpy(np.int64), df["agent_id"].to_numpy(np.int64), df["fold"].to_numpy()
-        if (previous is not None and name <= previous) or not _is_sorted(np.zeros(len(df)), frame, aid, strict=True):
+        if (previous is not None and name <= previous) or not is_sorted(np.zeros(len(df)), frame, aid, strict=True):
             raise TrajkitError(f"{source}: rows not sorted by scene, frame, agent_id (as write_table writes them); "
                                "read it without --lazy, or write it again with trajkit")
         previous = name

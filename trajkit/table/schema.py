@@ -138,7 +138,8 @@ def _sort_codes(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.asarray(scene, np.int64), df["frame"].to_numpy(np.int64), df["agent_id"].to_numpy(np.int64)
 
 
-def _is_sorted(scene: np.ndarray, frame: np.ndarray, agent: np.ndarray, strict: bool) -> bool:
+def is_sorted(scene: np.ndarray, frame: np.ndarray, agent: np.ndarray, strict: bool) -> bool:
+    """Whether rows are in canonical order (scene, frame, agent_id; `strict`: no repeated (scene, frame, agent))."""
     ds, df_, da = np.diff(scene), np.diff(frame), np.diff(agent)
     last = da > 0 if strict else da >= 0
     return bool(((ds > 0) | ((ds == 0) & ((df_ > 0) | ((df_ == 0) & last)))).all())
@@ -182,17 +183,17 @@ def validate_frame(df: pd.DataFrame, source: str = "table", hz: float = GRID_HZ)
     if len(df) and not np.allclose(df["t"].to_numpy(), df["frame"].to_numpy() / hz, atol=1e-9):
         raise TrajkitError(f"{source}: column 't' must equal frame / {hz:g} (the grid rate)")
     scene, frame, agent = _sort_codes(df)
-    if not _is_sorted(scene, frame, agent, strict=False):
+    if not is_sorted(scene, frame, agent, strict=False):
         order = np.lexsort((agent, frame, scene))
         scene, frame, agent = scene[order], frame[order], agent[order]
-    if not _is_sorted(scene, frame, agent, strict=True):
+    if not is_sorted(scene, frame, agent, strict=True):
         raise TrajkitError(f"{source}: columns 'scene', 'frame', 'agent_id' have duplicate rows")
 
 
 def sort_frame(df: pd.DataFrame) -> pd.DataFrame:
     """Return `df` sorted by scene, frame, agent_id with a fresh index and the canonical column order."""
     scene, frame, agent = _sort_codes(df)
-    if _is_sorted(scene, frame, agent, strict=False):
+    if is_sorted(scene, frame, agent, strict=False):
         out = df.reset_index(drop=True)
     else:
         out = df.iloc[np.lexsort((agent, frame, scene))].reset_index(drop=True)

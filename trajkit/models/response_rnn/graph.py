@@ -116,7 +116,7 @@ INCIDENCE_DENSE_LIMIT = 1 << 22
 """Largest dense edge-input matrix (entries) used in a roll-out; beyond it, two index lookups per step."""
 
 
-def _incidence_index(plan: GraphPlan, n_node_rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+def incidence_index(plan: GraphPlan, n_node_rows: int) -> tuple[torch.Tensor, torch.Tensor]:
     """How each edge-bank row's input is made from z = [node rows now, robots now, node rows before, robots before]:
     z[plus] - z[minus] (dummy rows: some difference; they are never active)."""
     dev = plan.slot_a.device
@@ -131,10 +131,10 @@ def _incidence_index(plan: GraphPlan, n_node_rows: int) -> tuple[torch.Tensor, t
     return plus, minus
 
 
-def _incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+def incidence(plan: GraphPlan, n_node_rows: int) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """The same as a dense +1/-1 matrix [Rb, len(z)] for small graphs (one matmul per step), else the indices."""
     dev = plan.slot_a.device
-    plus, minus = _incidence_index(plan, n_node_rows)
+    plus, minus = incidence_index(plan, n_node_rows)
     width = n_node_rows + int(plan.robot_slot.shape[0])
     real_e = plan.bank.real
     rb = int(plan.slot_a.shape[0])

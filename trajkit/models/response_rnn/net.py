@@ -22,7 +22,7 @@ from trajkit.models.kernels.grouped import (
     uniform_,
     with_bias_row,
 )
-from trajkit.models.response_rnn.graph import GraphInputs, GraphPlan, _incidence, _incidence_index
+from trajkit.models.response_rnn.graph import GraphInputs, GraphPlan, incidence, incidence_index
 
 Step = Callable[[torch.Tensor, int, torch.Tensor, list[torch.Tensor]], None]
 """One step of the torch path: step(edge embeddings [Rb, E], activity index t, node embeddings [Rn, E], state)."""
@@ -208,7 +208,7 @@ class ResponseRNNNet(torch.nn.Module):
         t0, n_given, last = pos.shape[0], gi.act.shape[0], pos.shape[0] - 1
         rolled: list[torch.Tensor] = []
         if roll is not None:
-            rolled = [roll.robot, *_incidence_index(plan, node.n_rows), _roll_weights(gi, p), p.x_nodes[last],
+            rolled = [roll.robot, *incidence_index(plan, node.n_rows), _roll_weights(gi, p), p.x_nodes[last],
                       pos[last][plan.robot_slot], gi.vscale, pos.new_zeros(0) if p.noise is None else p.noise]
             if gi.roll_act is not None:  # per-step activity of the roll-out (edges to the robot)
                 rolled += [p.act[t0:], p.a_nbr[t0:], p.m_scale[t0:, :, 0]]
@@ -300,7 +300,7 @@ class ResponseRNNNet(torch.nn.Module):
         t0 = pos.shape[0]
         last = t0 - 1
         ew_roll, eb_in, nx_w, nx_b = _roll_weights(gi, p), p.eb_in, p.nx_w, p.nx_b
-        inc = _incidence(plan, plan.node.n_rows)  # edge inputs = inc @ [nodes now, robots now, nodes before, ...]
+        inc = incidence(plan, plan.node.n_rows)  # edge inputs = inc @ [nodes now, robots now, nodes before, ...]
         robot_roll, generator, noise, vscale = roll.robot, roll.generator, p.noise, gi.vscale
         incremental, per_step_act = self.incremental, gi.roll_act is not None
         out = outs[0][-1] if outs else head(state[2])
