@@ -106,6 +106,17 @@ def test_no_import_cycle():
             visit(v)
 
 
+def test_no_private_name_is_imported_across_modules():
+    """A module's _names are its own: what another module needs is public (issue 25 item 2)."""
+    found = []
+    for f in PKG.rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("trajkit"):
+                found += [f"{f.relative_to(ROOT)}: {node.module}.{a.name}" for a in node.names
+                          if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not found, found
+
+
 def test_no_module_over_500_lines():
     sources = [f for f in PKG.rglob("*") if f.suffix in (".py", ".cpp", ".h")]
     long = {str(f.relative_to(ROOT)): n for f in sources if (n := len(f.read_text().splitlines())) > 500}

@@ -51,7 +51,7 @@ from trajkit.table.schema import (
     table_files,
     validate_frame,
 )
-from trajkit.table.windows import WindowSet, _Rows, data_hash_of, one_rate, shared_stats
+from trajkit.table.windows import WindowRows, WindowSet, data_hash_of, one_rate, shared_stats
 
 WINDOW_COLUMNS: tuple[str, ...] = ("frame", "agent_id", "agent_type", "controlled", "x", "y", "fold")
 """The columns a batch is gathered from: all that is read when a scene is loaded (the projection)."""
@@ -67,7 +67,7 @@ _TYPE_INDEX = {t: i for i, t in enumerate(AGENT_TYPES)}
 
 @dataclass
 class SceneIndex:
-    """Per-scene facts of a lazy window set: what `windows._Rows` tells about scenes, and where each scene's rows
+    """Per-scene facts of a lazy window set: what `windows.WindowRows` tells about scenes, and where each scene's rows
     are (file, row range), without the rows."""
 
     scene_names: list[str]
@@ -89,7 +89,7 @@ class SceneIndex:
 
     def split_frames(self, sc: int, test_fold: bool) -> np.ndarray:
         """The sorted frames of scene `sc` (those with a row outside its test fold when `test_fold`), as
-        `_Rows.split_frames`."""
+        `WindowRows.split_frames`."""
         return self.frames[sc][self.nontest[sc]] if test_fold else self.frames[sc]
 
 
@@ -182,7 +182,7 @@ class LazyWindowSet(WindowSet):
         cat = {k: np.concatenate([arrays[int(s)][k] for s in scenes] or [np.zeros((0, 2) if k == "xy" else 0)])
                for k in ROW_KEYS}
         r = self.rows
-        rows = _Rows(scene=np.repeat(scenes.astype(np.int32), sizes), frame=cat["frame"], agent=cat["agent"],
+        rows = WindowRows(scene=np.repeat(scenes.astype(np.int32), sizes), frame=cat["frame"], agent=cat["agent"],
                      controlled=cat["controlled"], types=cat["types"], xy=cat["xy"], fold=cat["fold"],
                      scene_names=r.scene_names, scene_dataset=r.scene_dataset, scene_test_fold=r.scene_test_fold,
                      hz=r.hz, scene_folds_by_scene=r.scene_folds_by_scene)
@@ -219,11 +219,11 @@ def concat_batches(parts: Sequence[Batch]) -> Batch:
 
 
 ROW_KEYS = ("frame", "agent", "controlled", "types", "xy", "fold")
-"""The `_Rows` arrays a scene contributes."""
+"""The `WindowRows` arrays a scene contributes."""
 
 
 def _columns(table: pa.Table) -> dict[str, np.ndarray]:
-    """The `_Rows` arrays of rows read from Parquet (agent: the raw agent_id), as copies: none keeps the Arrow
+    """The `WindowRows` arrays of rows read from Parquet (agent: the raw agent_id), as copies: none keeps the Arrow
     buffers (a row group) alive."""
     types = [np.asarray([_TYPE_INDEX[str(v)] for v in c.dictionary.to_pylist()], np.int64)[c.indices.to_numpy()]
              for c in table.column("agent_type").chunks]
@@ -236,7 +236,7 @@ def _columns(table: pa.Table) -> dict[str, np.ndarray]:
 
 
 def _scene_arrays(pieces: Sequence[dict[str, np.ndarray]], agent_offset: int) -> dict[str, np.ndarray]:
-    """One scene's `_Rows` arrays from the pieces of its rows (sorted by frame, agent_id), agent codes counted from
+    """One scene's `WindowRows` arrays from the pieces of its rows (sorted by frame, agent_id), agent codes counted from
     `agent_offset` in agent_id order, as the in-memory path numbers them."""
     out = {k: np.concatenate([p[k] for p in pieces]) if len(pieces) > 1 else pieces[0][k] for k in ROW_KEYS}
     _, inverse = np.unique(out["agent"], return_inverse=True)
@@ -245,7 +245,7 @@ def _scene_arrays(pieces: Sequence[dict[str, np.ndarray]], agent_offset: int) ->
 
 
 def _read_scenes(files: Sequence[Path], index: SceneIndex, scenes: np.ndarray) -> dict[int, dict[str, np.ndarray]]:
-    """The `_Rows` arrays of `scenes`, read with the projection WINDOW_COLUMNS one row group at a time (a row group
+    """The `WindowRows` arrays of `scenes`, read with the projection WINDOW_COLUMNS one row group at a time (a row group
     is dropped before the next is read, so memory holds the scenes' rows and one row group)."""
     out: dict[int, dict[str, np.ndarray]] = {}
     for fi in np.unique(index.file[scenes]):
@@ -318,7 +318,7 @@ def _scan_file(path: Path, fi: int, spec: WindowSpec) -> tuple[TrackTable, list[
                                "read it without --lazy, or write it again with trajkit")
         previous = name
         arrays = _scene_arrays([_columns(table)], 0)
-        one = _Rows(scene=np.zeros(len(df), np.int32), frame=frame, agent=arrays["agent"],
+        one = WindowRows(scene=np.zeros(len(df), np.int32), frame=frame, agent=arrays["agent"],
                     controlled=arrays["controlled"], types=arrays["types"], xy=arrays["xy"], fold=arrays["fold"],
                     scene_names=[name], scene_dataset=[str(datasets[0])], scene_test_fold=np.array([test_fold]),
                     hz=hz)

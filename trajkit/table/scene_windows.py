@@ -46,7 +46,7 @@ class WindowSpec:
 
 
 class SceneRows(Protocol):
-    """The flat row arrays windows are cut from (`trajkit.table.windows._Rows`), sorted by scene, frame, agent."""
+    """The flat row arrays windows are cut from (`trajkit.table.windows.WindowRows`), sorted by scene, frame, agent."""
 
     frame: np.ndarray
     fold: np.ndarray

@@ -42,7 +42,7 @@ def spec_for_horizon(pred_len: int, stride: int = 1) -> WindowSpec:
 
 
 @dataclass
-class _Rows:
+class WindowRows:
     """All rows of all tables, sorted by (scene code, frame, agent_id), as flat numpy arrays."""
 
     scene: np.ndarray  # int32 scene code (index into scene_names)
@@ -79,7 +79,7 @@ class _Rows:
 class WindowSet:
     """A set of windows over shared rows; yields Batch objects. Cheap to subset (rows are shared, not copied)."""
 
-    rows: _Rows
+    rows: WindowRows
     spec: WindowSpec
     row_start: np.ndarray  # int64 [W] first row of the window
     row_end: np.ndarray  # int64 [W] one past the last row
@@ -219,7 +219,7 @@ def _gather(ws: WindowSet, idx: np.ndarray) -> Batch:
     )
 
 
-def _flatten(tables: Sequence[TrackTable]) -> _Rows:
+def _flatten(tables: Sequence[TrackTable]) -> WindowRows:
     """Concatenate the tables' rows into flat arrays with global scene and agent codes."""
     parts: dict[str, list[np.ndarray]] = {
         k: [] for k in ("scene", "frame", "agent", "controlled", "types", "xy", "fold")
@@ -259,7 +259,7 @@ def _flatten(tables: Sequence[TrackTable]) -> _Rows:
         parts["fold"].append(df["fold"].to_numpy(np.int8)[order])
         agent_offset += int(acodes.max()) + 1 if len(acodes) else 0
     cat = {k: (np.concatenate(v) if v else np.zeros((0, 2) if k == "xy" else 0)) for k, v in parts.items()}
-    return _Rows(
+    return WindowRows(
         scene=cat["scene"].astype(np.int32),
         frame=cat["frame"].astype(np.int64),
         agent=cat["agent"].astype(np.int64),
