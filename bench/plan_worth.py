@@ -30,6 +30,8 @@ from trajkit.core import markdown
 from trajkit.eval.evaluation import evaluate_model
 from trajkit.eval.intervals import seed_scene_interval
 from trajkit.models import registry
+from trajkit.models.base import MODEL_FILE
+from trajkit.models.training import CHECKPOINT_FILE
 from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, split_windows
 
 KEY = ["dataset", "scene", "start_frame", "agent_id"]
@@ -69,10 +71,10 @@ def _records(path: str, ds: str, test: Any, seed: int, budget: tuple[int, int], 
     for name, future in SETTINGS:
         if name not in models:
             run_dir = out / f"{ds}_h{spec.pred_len}_{name}_s{seed}"
-            if not (run_dir / "model.json").exists():
+            if not (run_dir / MODEL_FILE).exists():
                 train_named(name, path, spec.obs_len, spec.pred_len, run_dir, seed=seed, epochs=budget[0],
                             max_train_windows=budget[1], max_val_windows=300, patience=0,
-                            resume=(run_dir / "checkpoint.pt").exists())  # an interrupted run goes on
+                            resume=(run_dir / CHECKPOINT_FILE).exists())  # an interrupted run goes on
             models[name] = registry.load(run_dir)
         recs[(name, future)] = evaluate_model(models[name], test, k=0, robot_future=future).set_index(KEY).sort_index()
     return recs

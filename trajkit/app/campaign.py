@@ -24,7 +24,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -33,7 +32,7 @@ from typing import Any
 from trajkit.core import markdown
 from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import ensure_writable_dir, write_text_atomic
+from trajkit.core.io import ensure_writable_dir, read_json_object, read_toml, write_text_atomic
 from trajkit.core.provenance import source_commit
 from trajkit.models import registry
 from trajkit.models.training import CHECKPOINT_FILE, TrainConfig, read_log
@@ -114,12 +113,7 @@ _RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_di
 def load_campaign(path: str | Path) -> Campaign:
     """Read and check a campaign file; every problem is one error naming the file and the table."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise TrajkitError(f"{path}: no such campaign file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise TrajkitError(f"{path}: not valid TOML: {e}") from None
+    raw = read_toml(path, "campaign file")
     unknown = set(raw) - {"campaign", "grid"}
     if unknown:
         raise TrajkitError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [campaign] and [[grid]]")
@@ -198,9 +192,14 @@ def _take_lock(out: Path) -> None:
             path.unlink(missing_ok=True)  # a stopped runner's: take it over
             continue
         with os.fdopen(fd, "w") as f:
-            json.dump({"pid": os.getpid(), "run": None, "since": datetime.now(UTC).isoformat()}, f)
+            f.write(_lock_text(None))
         return
     raise TrajkitError(f"{path}: could not take the campaign lock (another runner took it at the same moment)")
+
+
+def _lock_text(run_id: str | None) -> str:
+    """The lock's content: this process, the run it trains (None before the first) and since when."""
+    return json.dumps({"pid": os.getpid(), "run": run_id, "since": datetime.now(UTC).isoformat()})
 
 
 def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
@@ -216,8 +215,9 @@ def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
 
 
 def _record(camp: Campaign, run: Run) -> dict[str, Any] | None:
+    """The run's run.json, or None before it is done."""
     path = camp.out / run.id / RUN_FILE
-    return json.loads(path.read_text()) if path.is_file() else None
+    return read_json_object(path, "the run's record") if path.is_file() else None
 
 
 def _log(camp: Campaign, run: Run) -> list[dict[str, Any]]:
@@ -227,24 +227,28 @@ def _log(camp: Campaign, run: Run) -> list[dict[str, Any]]:
         return []
 
 
+def _totals(history: list[dict[str, Any]]) -> tuple[int, int]:
+    """Optimiser steps and training windows of a log, summed over its epochs."""
+    return (sum(int(h.get("steps", 0)) for h in history), sum(int(h.get("train_windows", 0)) for h in history))
+
+
 def _wall(history: list[dict[str, Any]]) -> float:
     """Seconds of training in a log (training, validation and roll-out passes of every epoch, across resumes)."""
     return float(sum(h.get("train_s", 0) + h.get("val_s", 0) + h.get("rollout_s", 0) for h in history))
 
 
-def _estimate(camp: Campaign, run: Run, done: list[dict[str, Any]]) -> float | None:
+def _estimate(camp: Campaign, run: Run, hist: list[dict[str, Any]], done: list[dict[str, Any]]) -> float | None:
     """Seconds left for `run`: the mean wall time of finished runs of its model on its dataset (else of its model,
     else of any), less what it has trained; with none finished, its own epochs' pace projected to min_steps (half
     as much again, for the plateau to show); None when nothing is known."""
     for same in (("model", "dataset", "horizon"), ("model", "dataset"), ("model",), ()):
         walls = [r["wall_s"] for r in done if all(r[k] == getattr(run, k) for k in same)]
         if walls:
-            return max(0.0, sum(walls) / len(walls) - _wall(_log(camp, run)))
-    hist = _log(camp, run)
-    steps = [h.get("steps", 0) for h in hist]
-    if not hist or not sum(steps):
+            return max(0.0, sum(walls) / len(walls) - _wall(hist))
+    steps = _totals(hist)[0]
+    if not steps:
         return None
-    epochs = min(camp.config.max_epochs, max(3, math.ceil(1.5 * camp.config.min_steps / (sum(steps) / len(hist)))))
+    epochs = min(camp.config.max_epochs, max(3, math.ceil(1.5 * camp.config.min_steps / (steps / len(hist)))))
     return max(0.0, (epochs - len(hist)) * _wall(hist) / len(hist))
 
 
@@ -255,16 +259,17 @@ def status(path: str | Path) -> str:
     lock = _lock(camp.out)
     rows, left_s, unknown = [], 0.0, 0
     states = [run_state(camp, r, lock) for r in camp.runs]
-    done = [rec for rec in (_record(camp, r) for r in camp.runs) if rec is not None]
-    for run, state in zip(camp.runs, states, strict=True):
-        rec, hist = _record(camp, run), _log(camp, run)
+    records = [_record(camp, r) for r in camp.runs]  # each run's files read once
+    logs = [_log(camp, r) for r in camp.runs]
+    done = [rec for rec in records if rec is not None]
+    for run, state, rec, hist in zip(camp.runs, states, records, logs, strict=True):
         if state != "done":
-            est = _estimate(camp, run, done)
+            est = _estimate(camp, run, hist, done)
             left_s += est or 0.0
             unknown += est is None
-        rows.append({"run": run.id, "tier": run.tier, "state": state,
-                     "epochs": len(hist), "steps": sum(int(h.get("steps", 0)) for h in hist),
-                     "windows": sum(int(h.get("train_windows", 0)) for h in hist),
+        steps, windows = _totals(hist)
+        rows.append({"run": run.id, "tier": run.tier, "state": state, "epochs": len(hist), "steps": steps,
+                     "windows": windows,
                      "wall_h": round((rec["wall_s"] if rec else _wall(hist)) / 3600, 2),
                      "converged": rec.get("converged") if rec else "",
                      "test_fde": (rec.get("test", {}).get("fde_mean_fb") if rec else "")})
@@ -297,8 +302,7 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
             if not Path(run.data).exists():  # a table not built yet: the other runs go on
                 lines.append(f"{run.id}: skipped: no table at {run.data} (how to build it: {camp.path})")
                 continue
-            write_text_atomic(out / LOCK_FILE, json.dumps({"pid": os.getpid(), "run": run.id,
-                                                           "since": datetime.now(UTC).isoformat()}))
+            write_text_atomic(out / LOCK_FILE, _lock_text(run.id))
             try:
                 rec = train_and_score(camp, run)
             except TrajkitError as e:  # this run cannot train or score (e.g. no windows at its horizon): say so
@@ -335,7 +339,8 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
                    out=d / "eval")
     eval_s = time.perf_counter() - t1
     hist = _log(camp, run)
-    ev = json.loads((d / "eval" / "evaluation.json").read_text())
+    steps, windows = _totals(hist)
+    ev = read_json_object(d / "eval" / "evaluation.json", "the run's test evaluation")
     overall = next((r for r in ev["rows"] if r.get("group", "all") == "all"), ev["rows"][0] if ev["rows"] else {})
     learned = bool(hist)
     conv = bool(hist[-1].get("converged")) if learned else None
@@ -344,8 +349,7 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
     rec = {"id": run.id, "tier": run.tier, "model": run.model, "dataset": run.dataset, "data": run.data,
            "horizon": run.horizon, "obs": spec.obs_len, "fold": run.fold, "seed": run.seed,
            "train_overrides": dict(run.train), "epochs": len(hist),
-           "steps": sum(int(h.get("steps", 0)) for h in hist),
-           "windows_seen": sum(int(h.get("train_windows", 0)) for h in hist),
+           "steps": steps, "windows_seen": windows,
            "wall_s": round(_wall(hist) if learned else fit_s, 1), "eval_s": round(eval_s, 1),
            "converged": conv,
            "stopped": ("converged" if conv else "max_epochs") if learned else "fitted (no optimiser)",

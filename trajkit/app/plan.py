@@ -25,7 +25,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, publish_files
 from trajkit.eval.respond import Response, Scenario, load_scenario
-from trajkit.planning.lattice import MIN_SPEED, lattice, lattice_paths
+from trajkit.planning.lattice import MIN_SPEED, arcs, lattice, start_heading
 from trajkit.planning.scoring import CostWeights, score_paths
 
 OUTPUT_FILES = ("plan.png", "plan.json")
@@ -62,11 +62,6 @@ class Plan:
     table: pd.DataFrame
     pred: np.ndarray
 
-    @property
-    def best(self) -> int:
-        """Index into `paths` of the cheapest path."""
-        return int(self.table["path"].iloc[0])
-
 
 def make_plan(sc: Scenario, goal: np.ndarray, weights: CostWeights, turn_rates: int = 8, speeds: int = 8,
               max_turn_deg_s: float = 60.0, max_speed: float | None = None) -> Plan:
@@ -75,9 +70,9 @@ def make_plan(sc: Scenario, goal: np.ndarray, weights: CostWeights, turn_rates: 
     r = sc.robot
     cap = max_speed if max_speed is not None else sc.robot_top_speed
     to_goal = math.atan2(goal[1] - r.position[1], goal[0] - r.position[0])
-    paths = lattice_paths(r.position, r.velocity, sc.batch.pred_len, 1.0 / sc.hz, turn_rates, speeds,
-                          max_turn_deg_s, heading=to_goal, max_speed=cap)
-    params = lattice(turn_rates, speeds, max_turn_deg_s, max(r.speed, MIN_SPEED), cap)
+    params = lattice(turn_rates, speeds, max_turn_deg_s, max(r.speed, MIN_SPEED), cap)  # (lattice_paths' arcs)
+    paths = arcs(np.asarray(r.position, np.float64), start_heading(r.velocity, to_goal), params, sc.batch.pred_len,
+                 1.0 / sc.hz)
     table, pred = score_paths(sc.model, sc.batch, paths, goal, weights, params)
     return Plan(scenario=sc, paths=paths, params=params, goal=goal, weights=weights, table=table, pred=pred)
 

@@ -34,11 +34,6 @@ TEST_KEYS = ("ade", "fde", "ade_mean_fb", "fde_mean_fb", "min_ade", "min_fde", "
 """The test figures a card carries (the run's evaluation.json overall row: trajkit.eval.evaluation.METRICS)."""
 
 
-def _read_json(path: Path, what: str) -> dict[str, Any]:
-    """A JSON object the run must hold (`core.io.read_json_object`: an error naming it and what it means)."""
-    return read_json_object(path, what)
-
-
 def default_name(run: dict[str, Any]) -> str:
     """The pretrained name of a campaign run: model@dataset_hH (fold and seed are on the card)."""
     return f"{run['model']}@{run['dataset']}_h{run['horizon']}"
@@ -99,8 +94,8 @@ def package_run(run_dir: str | Path, name: str | None = None, half: bool = False
     (default `pretrained.root()`); float16 weights with `half` (their measured change under HALF_LIMIT_M, on at most
     `max_windows` test windows). Returns a one-line summary."""
     run_dir = Path(run_dir)
-    run = _read_json(run_dir / "run.json", "the run is not finished (campaign writes run.json last)")
-    ev = _read_json(run_dir / "eval" / "evaluation.json", "the run's test evaluation")
+    run = read_json_object(run_dir / "run.json", "the run is not finished (campaign writes run.json last)")
+    ev = read_json_object(run_dir / "eval" / "evaluation.json", "the run's test evaluation")
     model_dir = run_dir / "model"
     meta = read_model_meta(model_dir)
     name = name or default_name(run)

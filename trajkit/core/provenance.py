@@ -71,8 +71,8 @@ def code_hash(modules: tuple[str, ...], root: Path = PACKAGE_ROOT, package: str 
     packages' __init__ modules an import runs), each as its code without comments and docstrings, plus the C++
     sources beside any of them. What a trained model's cache key needs: an edit that can change training changes
     it, a docstring, a comment or an unrelated module does not."""
-    seen: dict[str, Path] = {}
-    todo = [m for m in modules]
+    seen: dict[str, tuple[Path, str]] = {}  # module -> (its file, its fingerprint): each file read and parsed once
+    todo = list(modules)
     while todo:
         name = todo.pop()
         if name in seen:
@@ -80,14 +80,16 @@ def code_hash(modules: tuple[str, ...], root: Path = PACKAGE_ROOT, package: str 
         f = _module_file(root, package, name)
         if f is None:
             continue
-        seen[name] = f
+        tree = ast.parse(f.read_bytes())
         parents = [".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)]
-        todo += parents + sorted(_imports(ast.parse(f.read_bytes()), package))
+        todo += parents + sorted(_imports(tree, package))  # (before _fingerprint, which drops the docstrings)
+        seen[name] = (f, _fingerprint(tree))
     h = hashlib.sha256()
     folders = set()
     for name in sorted(seen):
-        h.update(name.encode() + b"\0" + _fingerprint(ast.parse(seen[name].read_bytes())).encode() + b"\0")
-        folders.add(seen[name].parent)
+        f, code = seen[name]
+        h.update(name.encode() + b"\0" + code.encode() + b"\0")
+        folders.add(f.parent)
     for folder in sorted(folders):
         for f in sorted(p for pat in KERNEL_SOURCES for p in folder.glob(pat)):
             h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())

@@ -33,7 +33,7 @@ from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headli
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
 from trajkit.eval.report import REPORT_FILE, BenchReport
 from trajkit.models import pretrained, registry
-from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config
+from trajkit.models.base import MODEL_FILE, TrajectoryModel, check_config, read_model_meta
 from trajkit.models.training import train_config_for
 from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, spec_for_horizon
 
@@ -213,7 +213,7 @@ def pretrained_horizons(cfg: BenchConfig) -> dict[str, tuple[int, int]]:
     own: dict[str, tuple[int, int]] = {}
     asked = {(cfg.window_spec(h).obs_len, h) for h in cfg.horizons}
     for name in (n for n in cfg.models if "@" in n):
-        hz = pretrained.load(name).horizon
+        hz = read_model_meta(pretrained.resolve(name).folder)["horizon"]  # (its weights load once, to score)
         own[name] = (int(hz["obs_len"]), int(hz["pred_len"]))
         if own[name] not in asked:
             raise TrajkitError(f"{name} is trained for {own[name][0]}+{own[name][1]} steps; the bench scores "

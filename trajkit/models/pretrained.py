@@ -112,8 +112,7 @@ def load(spec: str | Path, horizon: tuple[int, int] | None = None) -> Trajectory
         model.horizon = {"obs_len": int(obs), "pred_len": int(pred)}  # no rate: a closed form runs at any
         return model
     assert r.folder is not None
-    meta = read_model_meta(r.folder)
-    model = registry.get(meta["name"]).load(r.folder)
+    model = registry.load(r.folder)
     hz = getattr(model, "horizon", {}) or {}
     if horizon is not None and (hz.get("obs_len"), hz.get("pred_len")) != tuple(horizon):
         raise TrajkitError(f"{r.spec}: trained for {hz.get('obs_len')}+{hz.get('pred_len')} steps, not "

@@ -364,10 +364,10 @@ def _epochs(model: Trainable, opt: torch.optim.Optimizer, train: WindowSet, val:
     of `group`. Updates `run`."""
     run_epoch: EpochFn = _run_epoch if group is None else functools.partial(distributed.run_epoch, group)
     roll = _rollout_windows(val, cfg) if cfg.max_rollout_windows != 0 else None
+    if converged(run.history, cfg):  # a converged run resumed (by this run's rule: a resume may change it)
+        return
     for epoch in range(run.start_epoch, cfg.epochs):
         if cfg.patience and run.bad_epochs >= cfg.patience:  # patience 0: no early stopping (the paper)
-            break
-        if converged(run.history, cfg):  # a converged run resumed (by this run's rule: a resume may change it)
             break
         t0 = time.perf_counter()
         train_loss, n_train = run_epoch(model, train, cfg, epoch, opt)

@@ -54,11 +54,15 @@ def lattice_paths(last_pos: np.ndarray, last_vel: np.ndarray | None, pred_len: i
     from the robot's last observed position, starting along its last observed velocity; the reference speed is
     its speed, at least MIN_SPEED. Where the velocity is unknown or under 5 cm/s the heading is `heading` (rad; the
     planner passes the direction of the goal), else +x. No path is faster than `max_speed` (m/s) where given."""
-    p0 = np.asarray(last_pos, np.float64)
+    speed = float(np.hypot(*last_vel)) if last_vel is not None else 0.0
+    params = lattice(turn_rates, speeds, max_turn_deg_s, max(speed, MIN_SPEED), max_speed)
+    return arcs(np.asarray(last_pos, np.float64), start_heading(last_vel, heading), params, pred_len, dt)
+
+
+def start_heading(last_vel: np.ndarray | None, fallback: float | None = None) -> float:
+    """Where the lattice's arcs start: along the last observed velocity, or (unknown or under 5 cm/s) `fallback`
+    (rad), else +x."""
     speed = float(np.hypot(*last_vel)) if last_vel is not None else 0.0
     if speed >= 0.05:
-        heading = math.atan2(float(last_vel[1]), float(last_vel[0]))
-    elif heading is None:
-        heading = 0.0
-    params = lattice(turn_rates, speeds, max_turn_deg_s, max(speed, MIN_SPEED), max_speed)
-    return arcs(p0, heading, params, pred_len, dt)
+        return math.atan2(float(last_vel[1]), float(last_vel[0]))
+    return 0.0 if fallback is None else fallback

@@ -59,7 +59,6 @@ class LoopSettings:
             check_range(name, getattr(self, name))
         if not (math.isfinite(self.approach_m) and self.approach_m > 0):
             raise TrajkitError(f"approach_m must be > 0, got {self.approach_m}")
-        CostWeights(safety=self.safety_weight, crowding=self.crowding_weight).check()
 
     def weights(self, zone_m: float) -> CostWeights:
         """The planner's cost weights, the safety radius set to the herd's flight zone `zone_m`."""

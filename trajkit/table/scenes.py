@@ -22,11 +22,11 @@ def scene_list(folder: str | Path) -> pd.DataFrame:
     for table in read_tables(folder):
         hz = table.grid_hz
         for (ds, sc), g in table.df.groupby(["dataset", "scene"], sort=True, observed=True):
-            ctrl = g[g["controlled"]]
+            ctrl, people = g[g["controlled"]], g[~g["controlled"]]
             frames = g["frame"].nunique()
             rows.append({"dataset": str(ds), "scene": str(sc), "from_s": g["frame"].min() / hz,
-                         "to_s": g["frame"].max() / hz, "agents": int(g.loc[~g["controlled"], "agent_id"].nunique()),
-                         "types": ", ".join(sorted(set(g.loc[~g["controlled"], "agent_type"].astype(str)))),
+                         "to_s": g["frame"].max() / hz, "agents": int(people["agent_id"].nunique()),
+                         "types": ", ".join(sorted(set(people["agent_type"].astype(str)))),
                          "controlled": bool(len(ctrl)),
                          "controlled_from_s": ctrl["frame"].min() / hz if len(ctrl) else float("nan"),
                          "controlled_to_s": ctrl["frame"].max() / hz if len(ctrl) else float("nan"),

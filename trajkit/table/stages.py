@@ -107,7 +107,7 @@ class _Codes(NamedTuple):
     controlled: np.ndarray
 
 
-class WindowRows(NamedTuple):
+class _GridRows(NamedTuple):
     """The rows on the grid: scene code (name order), agent id, type code, controlled flag, frame, values [M, 2]."""
 
     scene: np.ndarray
@@ -117,9 +117,9 @@ class WindowRows(NamedTuple):
     frame: np.ndarray
     vals: np.ndarray
 
-    def take(self, index: np.ndarray) -> WindowRows:
+    def take(self, index: np.ndarray) -> _GridRows:
         """The rows at `index` (a boolean mask or positions), every column alike."""
-        return WindowRows(*(col[index] for col in self))
+        return _GridRows(*(col[index] for col in self))
 
 
 def build_table(
@@ -211,7 +211,7 @@ def _encode(tracks: Tracks) -> _Codes:
                   controlled=np.asarray(tracks["controlled"], dtype=bool))
 
 
-def _resample(tracks: Tracks, codes: _Codes, settings: StageSettings) -> tuple[WindowRows, ResampleStats]:
+def _resample(tracks: Tracks, codes: _Codes, settings: StageSettings) -> tuple[_GridRows, ResampleStats]:
     """Every agent's track on the grid (resampling.resample_arrays), with its attributes; scene codes in name
     order from here on."""
     key = (codes.scene << 32) | codes.agent
@@ -219,12 +219,12 @@ def _resample(tracks: Tracks, codes: _Codes, settings: StageSettings) -> tuple[W
     out_key, frame, vals, first, rstats = resample_arrays(
         key, np.asarray(tracks["t"], np.float64), xy, hz=settings.hz, max_gap_s=settings.max_gap_s
     )
-    rows = WindowRows(scene=codes.name_rank[out_key >> 32], agent=out_key & 0xFFFFFFFF, type=codes.type_code[first],
+    rows = _GridRows(scene=codes.name_rank[out_key >> 32], agent=out_key & 0xFFFFFFFF, type=codes.type_code[first],
                  ctrl=codes.controlled[first], frame=frame, vals=vals)
     return rows, rstats
 
 
-def _exclude_types(rows: WindowRows, settings: StageSettings) -> tuple[WindowRows, int, int]:
+def _exclude_types(rows: _GridRows, settings: StageSettings) -> tuple[_GridRows, int, int]:
     """Type exclusion: drop every (scene, frame) holding an agent of an excluded type; (rows, frames dropped, rows
     dropped)."""
     excl_codes = [AGENT_TYPES.index(t) for t in settings.exclude_types]
@@ -240,7 +240,7 @@ def _exclude_types(rows: WindowRows, settings: StageSettings) -> tuple[WindowRow
     return rows.take(~drop), int(len(bad)), int(drop.sum())
 
 
-def _folds(rows: WindowRows, settings: StageSettings) -> tuple[np.ndarray, str, int]:
+def _folds(rows: _GridRows, settings: StageSettings) -> tuple[np.ndarray, str, int]:
     """The fold of each row (canonical order), how they were cut and the number of scenes: contiguous fifths of
     each scene's frame span (rows of a scene are contiguous), or whole scenes dealt round robin in name order (by
     time where too few scenes to deal)."""
@@ -259,7 +259,7 @@ def _folds(rows: WindowRows, settings: StageSettings) -> tuple[np.ndarray, str, 
     return fold, fold_by, len(present)
 
 
-def _standardise(rows: WindowRows, fold: np.ndarray, name_rank: np.ndarray, settings: StageSettings
+def _standardise(rows: _GridRows, fold: np.ndarray, name_rank: np.ndarray, settings: StageSettings
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(mean, std, standardised values): the statistics of the rows outside the test fold, reduced from per-scene
     partial sums in the scenes' input order (scene_moments); a constant dimension keeps std 1."""
@@ -272,7 +272,7 @@ def _standardise(rows: WindowRows, fold: np.ndarray, name_rank: np.ndarray, sett
     return mean, std, (rows.vals - mean) / std
 
 
-def _frame(rows: WindowRows, codes: _Codes, fold: np.ndarray, std_vals: np.ndarray, settings: StageSettings
+def _frame(rows: _GridRows, codes: _Codes, fold: np.ndarray, std_vals: np.ndarray, settings: StageSettings
            ) -> pd.DataFrame:
     """The table's rows as the canonical DataFrame (schema.TrackTable's columns)."""
     return pd.DataFrame(
