@@ -20,7 +20,8 @@ printed so a reader can tell.
 
 Usage: PYTHONPATH=. python bench/train_speed.py [--data citr=out/citr,herd=out/herd_manoeuvres]
     [--models rrnn_vel,slstm,red] [--obs 20] [--pred 12] [--epochs 4] [--windows 600] [--dut out/dut]
-    [--dut-windows 100] [--baseline c49ccae] [--threads 1] [--extra "--batch-size 16"] [--out out/train_speed]
+    [--dut-windows 100] [--baseline c49ccae] [--threads 1] [--threads-old 2] [--extra "--batch-size 16"]
+    [--extra-old ""] [--out out/train_speed]
 """
 
 from __future__ import annotations
@@ -71,8 +72,9 @@ def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, w
     """`trajkit train` with the code of `tree` in a fresh process; its log and wall time."""
     if out.exists():
         shutil.rmtree(out)
-    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(a.threads),
-           "MKL_NUM_THREADS": str(a.threads), "TQDM_DISABLE": "1"}
+    threads = a.threads if tree == REPO or a.threads_old is None else a.threads_old
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(threads),
+           "MKL_NUM_THREADS": str(threads), "TQDM_DISABLE": "1"}
     # the zoo config of the tree's own commit: an editable install maps trajkit.zoo to this checkout's zoo/
     cmd = [sys.executable, "-m", "trajkit", "train", "--model", model, "--data", str(Path(data).resolve()),
            "--config", str(tree / "zoo" / f"{model}.toml"), "--obs", str(a.obs),
@@ -115,6 +117,9 @@ def main() -> None:
     ap.add_argument("--baseline", default="c49ccae")
     ap.add_argument("--worktree", default="/tmp/trajkit_baseline")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per training process")
+    ap.add_argument("--threads-old", type=int, default=None,
+                    help="torch threads of the baseline's one process (default: --threads); e.g. 2 against this "
+                         "checkout's --extra '--workers 2', each using the whole 2-core machine")
     ap.add_argument("--extra", default="", help="extra `trajkit train` options for this checkout (a lever)")
     ap.add_argument("--extra-old", default="", help="extra options for the baseline")
     ap.add_argument("--out", default="out/train_speed")
@@ -122,8 +127,9 @@ def main() -> None:
     out = Path(a.out).resolve()  # each training runs in its own tree's folder
     out.mkdir(parents=True, exist_ok=True)
     base = worktree(a.baseline, Path(a.worktree))
+    old_threads = "" if a.threads_old is None else f" (baseline {a.threads_old})"
     head = (f"train_speed: this checkout {source_commit()} against {a.baseline}; {cpu_info()}; torch threads "
-            f"{a.threads}; load average {os.getloadavg()[0]:.1f} before")
+            f"{a.threads}{old_threads}; load average {os.getloadavg()[0]:.1f} before")
     print(head, flush=True)
     results: list[dict[str, Any]] = []
     lines = []

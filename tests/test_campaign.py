@@ -160,6 +160,18 @@ def test_a_run_listed_again_is_trained_once_and_a_missing_table_is_skipped(tmp_p
     assert "ctrv@gone_h8_f0_s0: skipped: no table at" in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output
 
 
+def test_a_run_listed_again_may_differ_in_workers_but_not_in_what_it_computes(tmp_path, table):
+    """workers (processes, the same curve) is how a run uses the machine; batch_size changes what it learns."""
+    path = _campaign(tmp_path, table, models='["red"]')
+    text = path.read_text()
+    tier2 = text[text.index("[[grid]]"):].replace("horizons = [8]", "horizons = [8]\ntier = 2")
+    path.write_text(text + "\n" + tier2.replace("batch_size = 16", "batch_size = 16, workers = 2"))
+    assert [r.id for r in cp.load_campaign(path).runs] == ["red@synth_h8_f0_s0"]
+    path.write_text(text + "\n" + tier2.replace("batch_size = 16", "batch_size = 8"))
+    r = CliRunner().invoke(main, ["campaign", "status", str(path)])
+    assert r.exit_code == 2 and "listed twice with different tables or train settings" in r.output, r.output
+
+
 def test_a_run_stops_when_converged_before_max_epochs(tmp_path, table):
     """With a learning rate of 0 the selection metric never moves: the rule stops the run after 3 epochs."""
     path = _campaign(tmp_path, table, models='["red"]')

@@ -132,10 +132,20 @@ def load_campaign(path: str | Path) -> Campaign:
     runs.sort(key=lambda r: r.tier)  # (stable: each tier keeps its listed order)
     first: dict[str, Run] = {}
     for r in runs:  # a run listed again (tier 2 repeats tier 1's seed 0) is the same run, trained once
-        if r.id in first and (first[r.id].train, first[r.id].data) != (r.train, r.data):
+        if r.id in first and (_result_keys(first[r.id]), first[r.id].data) != (_result_keys(r), r.data):
             raise TrajkitError(f"{path}: run {r.id} is listed twice with different tables or train settings")
         first.setdefault(r.id, r)
     return Campaign(path, cfg, list(first.values()))
+
+
+RESOURCE_TRAIN = frozenset({"workers"})
+"""[train] keys that say how a run uses the machine, not what it computes (workers: the same curve as one process,
+trajkit.models.distributed): a run listed twice may differ in them (the first listing's apply)."""
+
+
+def _result_keys(run: Run) -> tuple[tuple[str, Any], ...]:
+    """A run's train overrides that can change its result (all but RESOURCE_TRAIN)."""
+    return tuple(kv for kv in run.train if kv[0] not in RESOURCE_TRAIN)
 
 
 def _grid_runs(g: Grid, where: str) -> list[Run]:
