@@ -56,3 +56,23 @@ def test_demo_runs_the_whole_mission(tmp_path, monkeypatch):
     assert set(t.df["agent_type"].astype(str)) == {"cow", "robot"}
     assert t.df.loc[t.df["agent_type"] == "robot", "controlled"].all()
     assert not t.df.loc[t.df["agent_type"] == "cow", "controlled"].any()
+
+
+def test_demo_responds_with_the_shipped_herd_model_where_the_build_has_one(tmp_path, monkeypatch):
+    """Issue 24 item 5: respond uses the shipped herd model when it is there and says so; else the bench's, saying
+    that it is not converged."""
+    from trajkit.app import demo
+    from trajkit.models import pretrained
+
+    monkeypatch.setenv(pretrained.ENV, str(tmp_path / "pre"))
+    info = {"cache_dir": str(tmp_path / "bench_model"), "obs": 12, "horizon": 8}
+    model, obs, pred, which = demo.respond_model(info)
+    assert (model, obs, pred) == (info["cache_dir"], 12, 8) and "no shipped herd model" in which
+    folder = tmp_path / "pre" / demo.SHIPPED_HERD
+    folder.mkdir(parents=True)
+    (folder / "model.json").write_text("{}")
+    (folder / "card.json").write_text(json.dumps({"horizon": {"obs_len": 20, "pred_len": 12}, "steps": 4200,
+                                                  "converged": True}))
+    model, obs, pred, which = demo.respond_model(info)
+    assert (model, obs, pred) == (demo.SHIPPED_HERD, 20, 12)
+    assert which == f"the shipped herd model {demo.SHIPPED_HERD}: 4200 optimiser steps, converged"

@@ -1,6 +1,8 @@
 """`trajkit demo` (`make demo`): the mission end to end on an embedded default, ending in a picture: simulate a herd
 bag -> `trajkit fuse-lidar` -> the Parquet table -> track metrics against the simulator's truth -> `trajkit bench
---models all --quick` -> `trajkit respond` of RRNN-Vel on the moment the robot is closest to the most cows."""
+--models all --quick` -> `trajkit respond` of RRNN-Vel on the moment the robot is closest to the most cows: the shipped
+herd model (SHIPPED_HERD, trained to convergence by the campaign) where this build has it, else the quick bench's, and
+the demo says which."""
 
 from __future__ import annotations
 
@@ -15,13 +17,15 @@ from trajkit.core.io import check_writable, write_text_atomic
 from trajkit.core.ranges import check_range
 from trajkit.eval.benchmark import BenchConfig, parse_horizons, run_bench
 from trajkit.eval.respond import run_respond
-from trajkit.models import registry
+from trajkit.models import pretrained, registry
 from trajkit.robot.fusion import fuse_lidar, load_spec
 from trajkit.robot.track_eval import evaluate, format_markdown
 from trajkit.sim.herd import HerdConfig, simulate_herd
 from trajkit.table.schema import TrackTable, read_table
 
 RESPOND_MODEL = "rrnn_vel"
+SHIPPED_HERD = "rrnn_vel@herd_h12"
+"""The pretrained model `respond` uses when shipped (trajkit.models.pretrained): RRNN-Vel on the herd, 20+12 steps."""
 CLOSE_M = 8.0
 """`respond` is shown at the step with the most cows within this distance of the robot."""
 
@@ -38,6 +42,20 @@ def busiest_time(table: TrackTable, obs_len: int, pred_len: int, hz: float) -> f
     counts = counts[(counts.index >= lo) & (counts.index <= hi)]
     frame = int(counts.idxmax()) if len(counts) else int((lo + hi) // 2)
     return frame / hz
+
+
+def respond_model(info: dict[str, object]) -> tuple[str, int, int, str]:
+    """The model respond shows (a pretrained name or the bench's model folder), its observed and predicted steps, and
+    a line saying which it is: the shipped herd model when this build has one, else the quick bench's RRNN-Vel."""
+    found = pretrained.shipped()
+    if SHIPPED_HERD in found:
+        card = pretrained.read_card(found[SHIPPED_HERD])
+        hz, conv = card.get("horizon", {}), {True: "converged", False: "not converged"}.get(card.get("converged"), "")
+        return (SHIPPED_HERD, int(hz["obs_len"]), int(hz["pred_len"]),
+                f"the shipped herd model {SHIPPED_HERD}: {card.get('steps', '?')} optimiser steps, {conv}")
+    return (str(info["cache_dir"]), int(str(info["obs"])), int(str(info["horizon"])),
+            f"no shipped herd model ({SHIPPED_HERD}) in this build: the quick bench's RRNN-Vel, a few optimiser "
+            "steps, not a converged model")
 
 
 def run_demo(out: str | Path, cows: int, duration: float, seed: int, horizons: str) -> None:
@@ -68,11 +86,12 @@ def run_demo(out: str | Path, cows: int, duration: float, seed: int, horizons: s
         raise TrajkitError(f"the bench trained no {RESPOND_MODEL} model to show responses with")
     table = read_table(paths["table"])
     hz = table.grid_hz
-    at = busiest_time(table, int(info["obs"]), int(info["horizon"]), hz)
+    model, obs, pred, which = respond_model(info)
+    at = busiest_time(table, obs, pred, hz)
     scene = str(table.df["scene"].iloc[0])
-    click.echo(f"[5/5] trajkit respond --model-dir {info['cache_dir']} --scene {scene} --at {at:.2f}")
+    click.echo(f"[5/5] trajkit respond --model {model} --scene {scene} --at {at:.2f}\n      ({which})")
     resp = root / "respond"
-    click.echo(run_respond(info["cache_dir"], paths["table"], scene, at, resp,
+    click.echo(run_respond(model, paths["table"], scene, at, resp,
                            paths=["actual", "keep", "left", "right", "stop"], k=10, turn_deg=45.0))
     click.echo(f"done in {time.perf_counter() - t_start:.0f} s. Table 1: {root / 'bench' / 'table1.md'}; response "
                f"figure: {resp / 'response.png'}; track metrics: {report}; table: {paths['table']}; bag: {bag}")
