@@ -177,8 +177,9 @@ def _grid_runs(g: Grid, where: str) -> list[Run]:
 # --- state -------------------------------------------------------------------------------------------------------
 
 
-def _lock(out: Path) -> dict[str, Any] | None:
-    """The lock of a live runner (its pid, run and start), or None."""
+def runner_lock(out: Path) -> dict[str, Any] | None:
+    """The lock of a live runner in `out` (its pid, run and start), or None: what run_state needs to tell the run
+    in progress from a stopped one."""
     try:
         lock = json.loads((out / LOCK_FILE).read_text())
         os.kill(int(lock["pid"]), 0)
@@ -195,7 +196,7 @@ def _take_lock(out: Path) -> None:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            live = _lock(out)
+            live = runner_lock(out)
             if live is not None:
                 raise TrajkitError(f"{path}: campaign already running (process {live['pid']}, run "
                                    f"{live.get('run')}); stop it first or wait") from None
@@ -224,8 +225,8 @@ def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
     return "stopped" if (d / "model" / CHECKPOINT_FILE).is_file() else "left"
 
 
-def _record(camp: Campaign, run: Run) -> dict[str, Any] | None:
-    """The run's run.json, or None before it is done."""
+def run_record(camp: Campaign, run: Run) -> dict[str, Any] | None:
+    """The run's RUN/run.json record (written by train_and_score), or None before it is done."""
     path = camp.out / run.id / RUN_FILE
     return read_json_object(path, "the run's record") if path.is_file() else None
 
@@ -266,10 +267,10 @@ def status(path: str | Path) -> str:
     """`trajkit campaign status`: every run's state, steps, windows, wall time and convergence, then done / running /
     left and the estimated time left."""
     camp = load_campaign(path)
-    lock = _lock(camp.out)
+    lock = runner_lock(camp.out)
     rows, left_s, unknown = [], 0.0, 0
     states = [run_state(camp, r, lock) for r in camp.runs]
-    records = [_record(camp, r) for r in camp.runs]  # each run's files read once
+    records = [run_record(camp, r) for r in camp.runs]  # each run's files read once
     logs = [_log(camp, r) for r in camp.runs]
     done = [rec for rec in records if rec is not None]
     for run, state, rec, hist in zip(camp.runs, states, records, logs, strict=True):

@@ -1,4 +1,5 @@
-"""`trajkit campaign run|status`: the resumable training campaign of the trained zoo (trajkit.app.campaign)."""
+"""`trajkit campaign run|status|report`: the resumable training campaign of the trained zoo (trajkit.app.campaign,
+trajkit.app.campaign_report)."""
 
 from __future__ import annotations
 
@@ -30,3 +31,15 @@ def campaign_status(campaign_file: str) -> None:
     from trajkit.app.campaign import status
 
     click.echo(status(campaign_file), nl=False)
+
+
+@campaign.command("report")
+@click.argument("campaign_file", type=click.Path(path_type=str))
+@click.option("--out", "out", required=True, type=click.Path(path_type=str),
+              help="Folder for results.md, results.json and curves_<dataset>.png (replaced whole).")
+def campaign_report(campaign_file: str, out: str) -> None:
+    """The finished runs' test results per dataset and horizon, seed intervals, the robot ablation and learning
+    curves, written into --out as one unit."""
+    from trajkit.app.campaign_report import report
+
+    click.echo(report(campaign_file, out), nl=False)

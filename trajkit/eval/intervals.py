@@ -73,3 +73,17 @@ def seed_scene_interval(values: Sequence[np.ndarray], scenes: Sequence[np.ndarra
     lo, hi = np.nanquantile(boot, [a, 1.0 - a])
     return Interval(mean=float(per_seed.mean()), lo=float(lo), hi=float(hi), seeds=len(vals), scenes=len(names),
                     level=level)
+
+
+def t_interval(values: Sequence[float], level: float = 0.95) -> Interval:
+    """The mean of `values` (one per training seed, e.g. each seed's test ADE, or a paired per-seed difference) with
+    its Student t interval, mean +- t(n - 1) s / sqrt(n): the seeds are the only replicate (scenes = 0). Needs 2 or
+    more values, all finite."""
+    from scipy import stats
+
+    v = np.asarray(values, np.float64)
+    if v.ndim != 1 or len(v) < 2 or not np.isfinite(v).all():
+        raise ValueError("t_interval: 2 or more finite values, one per seed")
+    mean = float(v.mean())
+    half = float(stats.t.ppf(0.5 + level / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    return Interval(mean=mean, lo=mean - half, hi=mean + half, seeds=len(v), scenes=0, level=level)
