@@ -205,3 +205,28 @@ def test_a_run_without_weights_packages_too(root, runs):
     assert len(trajkit.load("ctrv@synth_h8").sigma) == 8
     with pytest.raises(trajkit.TrajkitError, match="drop --half"):
         pretrained_pack.package_run(runs[1] / "ctrv@synth_h8_f0_s0", name="ctrv@h", half=True)
+
+
+def test_the_best_seed_of_a_campaign_ships_under_the_name(runs, tmp_path):
+    """`trajkit campaign package`: of several finished seeds the best roll-out validation ships; CTRV (no weights)
+    is not packaged (it loads by name)."""
+    import shutil
+
+    table, state = runs
+    shutil.copytree(state, tmp_path / "state")
+    s0, s1 = tmp_path / "state" / "red@synth_h8_f0_s0", tmp_path / "state" / "red@synth_h8_f0_s1"
+    shutil.copytree(s0, s1)
+    rec = json.loads((s1 / "run.json").read_text())
+    rec.update(id=s1.name, seed=1, best_select_value=rec["best_select_value"] / 2)  # seed 1 validated better
+    (s1 / "run.json").write_text(json.dumps(rec))
+    camp = (state.parent / "c.toml").read_text().replace(str(state), str(tmp_path / "state"))
+    (tmp_path / "c.toml").write_text(camp.replace("horizons = [8]", "horizons = [8]\nseeds = [0, 1]"))
+    assert pretrained_pack.best_seeds(tmp_path / "c.toml") == {NAME: s1}
+    r = _run("campaign", "package", tmp_path / "c.toml", "--root", tmp_path / "pre")
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith(f"packaged {s1} as {NAME}") and "ctrv" not in r.output
+    assert json.loads((tmp_path / "pre" / NAME / "card.json").read_text())["seed"] == 1
+    rec.update(best_select_value=rec["best_select_value"] * 4)  # now seed 0 is the better one: it replaces seed 1
+    (s1 / "run.json").write_text(json.dumps(rec))
+    assert _run("campaign", "package", tmp_path / "c.toml", "--root", tmp_path / "pre").exit_code == 0
+    assert json.loads((tmp_path / "pre" / NAME / "card.json").read_text())["seed"] == 0

@@ -149,3 +149,35 @@ def package_run(run_dir: str | Path, name: str | None = None, half: bool = False
             if half else "float32")
     return (f"packaged {run_dir} as {name} in {target}: {card['size_bytes'] / 1e6:.2f} MB, {what}; "
             f"{total / 1e6:.2f} MB of pretrained models in all")
+
+
+def best_seeds(campaign_file: str | Path) -> dict[str, Path]:
+    """Pretrained name -> run folder of the seed to ship, for every model, dataset and horizon of a campaign with a
+    finished learned run: of several seeds the best roll-out validation (the run's kept `best_select_value`; ties:
+    the lower seed) ships under the name and the others stay in the results (issue 24 item 3). Deterministic runs
+    (no optimiser) are not packaged: they load by name without weights."""
+    from trajkit.app.campaign import load_campaign, run_record
+
+    camp = load_campaign(campaign_file)
+    best: dict[str, tuple[float, int, Path]] = {}
+    for run in camp.runs:
+        rec = run_record(camp, run)
+        if rec is None or rec.get("converged") is None or rec.get("best_select_value") is None:
+            continue
+        key = (float(rec["best_select_value"]), int(rec["seed"]), camp.out / run.id)
+        name = default_name(rec)
+        if name not in best or key[:2] < best[name][:2]:
+            best[name] = key
+    return {name: v[2] for name, v in sorted(best.items())}
+
+
+def package_campaign(campaign_file: str | Path, half: bool = False, root: str | Path | None = None,
+                     max_windows: int | None = None) -> str:
+    """Package the best seed of every finished learned model of a campaign (`best_seeds`), replacing what is shipped
+    under those names; one summary line per model, then the total size."""
+    chosen = best_seeds(campaign_file)
+    if not chosen:
+        return f"{campaign_file}: no finished learned run to package yet\n"
+    lines = [package_run(d, name=name, half=half, root=root, max_windows=max_windows, replace=True)
+             for name, d in chosen.items()]
+    return "\n".join(lines) + "\n"

@@ -43,3 +43,18 @@ def campaign_report(campaign_file: str, out: str) -> None:
     from trajkit.app.campaign_report import report
 
     click.echo(report(campaign_file, out), nl=False)
+
+
+@campaign.command("package")
+@click.argument("campaign_file", type=click.Path(path_type=str))
+@click.option("--half", is_flag=True, help="Store weights as float16 where the measured test change is under 1 mm.")
+@click.option("--max-windows", type=ranged("max_windows"), default=None,
+              help="With --half: test windows the change is measured on (seeded draw).")
+@click.option("--root", default=None, type=click.Path(path_type=str),
+              help="Pretrained folder (default: $TRAJKIT_PRETRAINED, else the package's zoo/pretrained/).")
+def campaign_package(campaign_file: str, half: bool, max_windows: int | None, root: str | None) -> None:
+    """Ship every finished learned model of the campaign as pretrained weights by name (model@dataset_hH): of several
+    seeds, the one with the best roll-out validation."""
+    from trajkit.app.pretrained_pack import package_campaign
+
+    click.echo(package_campaign(campaign_file, half=half, root=root, max_windows=max_windows), nl=False)
