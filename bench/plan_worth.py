@@ -7,11 +7,17 @@ within 5 m and 2 m of the robot at the last observed step.
     python bench/plan_worth.py --data citr=out/citr,dut=out/dut,herd=out/herd_manoeuvres --horizons 12 \
         --seeds 0,1,2 [--epochs 6 --windows 1000 --test-windows 300] [--budget dut=2x300] \
         [--out out/results/plan_worth]
+    python bench/plan_worth.py --campaign bench/campaigns/zoo.toml --horizons 12,20 --seeds 0,1,2 \
+        [--data citr,herd,dut or citr=TABLE,...] [--test-windows 300] [--out out/results/plan_worth]
 
 Scored on the mean-feedback roll-out (the model's most likely future; k = 0, so no sampling noise enters a paired
 difference; the cv and goal differences over the windows where those futures replace the plan). Trained models are
-cached under --out (a rerun only scores). Writes plan_worth_<datasets>.md / .json there and prints the table; the
-last line gives the wall time.
+cached under --out (a rerun only scores). With --campaign nothing trains: the models are the campaign's finished
+runs of rrnn_vel and rrnn_vel_norobot (`trajkit campaign run`; trajkit.app.campaign.finished_run), on the tables of
+those runs unless --data names them (default: the campaign's datasets with both models); a run not finished is one
+`skipped:` line and its seed is left out of that dataset and horizon (the table's `seeds` column says which).
+Writes plan_worth_<datasets>.md / .json (with --campaign plan_worth_<datasets>_campaign_<name>_h<horizons>) there
+and prints the table; the last line gives the wall time.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,17 +33,21 @@ import numpy as np
 import pandas as pd
 
 from trajkit.app import train_named
+from trajkit.app.campaign import Campaign, finished_run, load_campaign
 from trajkit.core import markdown
+from trajkit.core.errors import TrajkitError
 from trajkit.eval.evaluation import evaluate_model
 from trajkit.eval.intervals import seed_scene_interval
 from trajkit.models import registry
-from trajkit.models.base import MODEL_FILE
+from trajkit.models.base import MODEL_FILE, TrajectoryModel
 from trajkit.models.training import CHECKPOINT_FILE
-from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, split_windows
+from trajkit.table.windows import HORIZONS, WindowSet, WindowSpec, load_windows, spec_for_horizon, split_windows
 
 KEY = ["dataset", "scene", "start_frame", "agent_id"]
 SETTINGS = (("rrnn_vel", "actual"), ("rrnn_vel", "cv"), ("rrnn_vel", "goal"), ("rrnn_vel_norobot", "actual"))
+MODELS = tuple(dict.fromkeys(name for name, _ in SETTINGS))
 GROUPS = (("all", np.inf), ("within 5 m", 5.0), ("within 2 m", 2.0))
+DEFAULT_DATA = "citr=out/citr,dut=out/dut,herd=out/herd_manoeuvres"
 
 
 def _budgets(ap: argparse.ArgumentParser, spec: str) -> dict[str, tuple[int, int]]:
@@ -51,99 +62,202 @@ def _budgets(ap: argparse.ArgumentParser, spec: str) -> dict[str, tuple[int, int
     return out
 
 
-def _datasets(ap: argparse.ArgumentParser, spec: str) -> list[tuple[str, str]]:
-    """(name, table) pairs from 'citr=out/citr,...' (a malformed item is one line, exit 2)."""
+def _datasets(ap: argparse.ArgumentParser, spec: str, names_alone: bool = False) -> list[tuple[str, str]]:
+    """(name, table) pairs from 'citr=out/citr,...'; with `names_alone` (--campaign) a bare name has table ''
+    (the campaign's). A malformed item is one line, exit 2."""
     out = []
     for item in filter(None, spec.split(",")):
         ds, _, path = item.partition("=")
-        if not (ds and path):
-            ap.error(f"--data {item!r}: expected NAME=TABLE, e.g. citr=out/citr")
+        if not (ds and (path or (names_alone and "=" not in item))):
+            ap.error(f"--data {item!r}: expected NAME=TABLE, e.g. citr=out/citr" + (" (or NAME)" * names_alone))
         out.append((ds, path))
     return out
 
 
-def _records(path: str, ds: str, test: Any, seed: int, budget: tuple[int, int], out: Path
-             ) -> dict[tuple[str, str], pd.DataFrame]:
-    """Per setting, the per-target records of the test windows `test` of this dataset and training seed (each
-    model trained or taken from the cache once, then scored under each of its robot futures)."""
-    spec = test.spec
-    recs, models = {}, {}
-    for name, future in SETTINGS:
-        if name not in models:
-            run_dir = out / f"{ds}_h{spec.pred_len}_{name}_s{seed}"
-            if not (run_dir / MODEL_FILE).exists():
-                train_named(name, path, spec.obs_len, spec.pred_len, run_dir, seed=seed, epochs=budget[0],
-                            max_train_windows=budget[1], max_val_windows=300, patience=0,
-                            resume=(run_dir / CHECKPOINT_FILE).exists())  # an interrupted run goes on
-            models[name] = registry.load(run_dir)
-        recs[(name, future)] = evaluate_model(models[name], test, k=0, robot_future=future).set_index(KEY).sort_index()
-    return recs
+def _trained(path: str, ds: str, spec: WindowSpec, seed: int, budget: tuple[int, int], out: Path
+             ) -> dict[str, TrajectoryModel]:
+    """Per model, the one trained on this dataset with this seed under `out` (trained once, then from the cache)."""
+    models = {}
+    for name in MODELS:
+        run_dir = out / f"{ds}_h{spec.pred_len}_{name}_s{seed}"
+        if not (run_dir / MODEL_FILE).exists():
+            train_named(name, path, spec.obs_len, spec.pred_len, run_dir, seed=seed, epochs=budget[0],
+                        max_train_windows=budget[1], max_val_windows=300, patience=0,
+                        resume=(run_dir / CHECKPOINT_FILE).exists())  # an interrupted run goes on
+        models[name] = registry.load(run_dir)
+    return models
 
 
-def main() -> None:
+def _from_campaign(camp: Campaign, ds: str, pred: int, seeds: Sequence[int]
+                   ) -> tuple[str | None, dict[int, dict[str, Path]], list[str]]:
+    """The table of the campaign's runs on `ds` at `pred` steps, per seed with every model finished its model
+    folders, and one `skipped:` line per run missing or not finished."""
+    table, found, lines = None, {}, []
+    for s in seeds:
+        dirs = {}
+        for name in MODELS:
+            run, model_dir = finished_run(camp, name, ds, pred, s)
+            if run is None:
+                lines.append(f"skipped: {name} on {ds} at {pred} steps, seed {s}: not in campaign {camp.path}")
+            elif model_dir is None:
+                lines.append(f"skipped: {run.id} not finished")
+            else:
+                dirs[name] = model_dir
+                table = table or run.data
+        if len(dirs) == len(MODELS):
+            found[s] = dirs
+    return table, found, lines
+
+
+def _test(path: str, spec: WindowSpec, n: int) -> WindowSet:
+    """The scored test windows of a table: a seeded draw of `n`, the same for every training seed."""
+    return split_windows(load_windows(path, spec)).test.limit(n, seed=0)
+
+
+def _records(models: dict[str, TrajectoryModel], test: WindowSet) -> dict[tuple[str, str], pd.DataFrame]:
+    """Per setting, the per-target records of the test windows `test` (each model scored under each of its robot
+    futures)."""
+    return {(name, future): evaluate_model(models[name], test, k=0, robot_future=future).set_index(KEY).sort_index()
+            for name, future in SETTINGS}
+
+
+def _rows(ds: str, pred: int, per_seed: list[dict[tuple[str, str], pd.DataFrame]], seeds_cell: str | None
+          ) -> tuple[list[list[Any]], list[dict[str, Any]]]:
+    """The table rows and JSON entries of one dataset and horizon, one per group with targets (`seeds_cell`: the
+    seeds column of --campaign, None without)."""
+    rows, report = [], []
+    for group, radius in GROUPS:
+        def pick(recs: dict, setting: tuple[str, str], radius: float = radius) -> pd.DataFrame:
+            r = recs[setting]
+            return r[r["robot_dist"] <= radius] if np.isfinite(radius) else r
+        base = [pick(r, ("rrnn_vel", "actual")) for r in per_seed]
+        scenes = [b.index.get_level_values("scene").to_numpy() for b in base]
+        n = int(np.mean([len(b) for b in base]))
+        if n == 0:
+            continue
+        fde = seed_scene_interval([b["fde_mean_fb"].to_numpy() for b in base], scenes)
+        row: list[Any] = [ds, pred] + ([seeds_cell] if seeds_cell is not None else []) + [group, n,
+                                                                                          fde.text("{:.3f}")]
+        entry: dict[str, Any] = {"dataset": ds, "pred_len": pred, "group": group, "targets": n}
+        if seeds_cell is not None:
+            entry["seeds"] = seeds_cell
+        for setting in SETTINGS[1:]:
+            # paired by target; cv / goal only where they replaced the plan (elsewhere the difference is 0)
+            diffs, where = [], []
+            for r, b in zip(per_seed, base, strict=True):
+                other = pick(r, setting).reindex(b.index)
+                keep = other["robot_future_replaced"].fillna(False).to_numpy(bool) if setting[1] != "actual" \
+                    else np.ones(len(b), bool)
+                diffs.append((other["fde_mean_fb"].to_numpy() - b["fde_mean_fb"].to_numpy())[keep])
+                where.append(b.index.get_level_values("scene").to_numpy()[keep])
+            iv = seed_scene_interval(diffs, where)
+            row.append(iv.text("{:+.4f}") + ("" if not iv.holds(0.0) else " (n.s.)"))
+            entry[f"{setting[0]}:{setting[1]} - actual"] = [iv.mean, iv.lo, iv.hi]
+        rows.append(row)
+        report.append(entry)
+    return rows, report
+
+
+def _campaign_datasets(camp: Campaign) -> list[tuple[str, str]]:
+    """The campaign's datasets with runs of every model, in campaign order (table '': the campaign's)."""
+    by_model: dict[str, set[str]] = {}
+    for r in camp.runs:
+        by_model.setdefault(r.model, set()).add(r.dataset)
+    return [(ds, "") for ds in dict.fromkeys(r.dataset for r in camp.runs)
+            if all(ds in by_model.get(m, set()) for m in MODELS)]
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", default="citr=out/citr,dut=out/dut,herd=out/herd_manoeuvres")
+    ap.add_argument("--data", default=None, help=f"NAME=TABLE,... (default {DEFAULT_DATA}; with --campaign NAME "
+                                                 "alone takes the campaign's table, default its datasets)")
     ap.add_argument("--horizons", default="12")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--epochs", type=int, default=6)
-    ap.add_argument("--windows", type=int, default=1000)
-    ap.add_argument("--budget", default="", help="per-dataset epochs x windows, e.g. dut=2x300")
+    ap.add_argument("--epochs", type=int, default=6, help="training epochs (not with --campaign)")
+    ap.add_argument("--windows", type=int, default=1000, help="training windows per epoch (not with --campaign)")
+    ap.add_argument("--budget", default="", help="per-dataset epochs x windows, e.g. dut=2x300 (not with --campaign)")
+    ap.add_argument("--campaign", default=None, metavar="CAMPAIGN_FILE",
+                    help="score the campaign's finished runs (e.g. bench/campaigns/zoo.toml); trains nothing")
     ap.add_argument("--test-windows", type=int, default=300)
     ap.add_argument("--out", default="out/results/plan_worth")
-    a = ap.parse_args()
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Score the plan's worth for each dataset and horizon asked, print the table and write it under --out."""
+    ap = _parser()
+    a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     budgets = _budgets(ap, a.budget)
-    datasets = _datasets(ap, a.data)
+    camp = None
+    if a.campaign is not None:
+        if a.budget:
+            ap.error("--budget sizes training; with --campaign nothing trains")
+        try:
+            camp = load_campaign(a.campaign)
+        except TrajkitError as e:
+            ap.error(str(e))
+    datasets = (_datasets(ap, a.data, names_alone=camp is not None) if a.data is not None else
+                _campaign_datasets(camp) if camp is not None else _datasets(ap, DEFAULT_DATA))
     seeds = [int(s) for s in a.seeds.split(",")]
+    horizons = [int(h) for h in a.horizons.split(",")]
+    if any(h not in HORIZONS for h in horizons):
+        ap.error(f"--horizons {a.horizons}: the paper's are {', '.join(map(str, HORIZONS))}")
     t0 = time.perf_counter()
     rows: list[list[Any]] = []
     report: list[dict[str, Any]] = []
     for ds, path in datasets:
         budget = budgets.get(ds, (a.epochs, a.windows))
-        for pred in (int(h) for h in a.horizons.split(",")):
-            test = split_windows(load_windows(path, WindowSpec(HORIZONS[pred], pred))).test.limit(a.test_windows,
-                                                                                                   seed=0)
-            per_seed = [_records(path, ds, test, s, budget, out) for s in seeds]
-            for group, radius in GROUPS:
-                def pick(recs: dict, setting: tuple[str, str], radius: float = radius) -> pd.DataFrame:
-                    r = recs[setting]
-                    return r[r["robot_dist"] <= radius] if np.isfinite(radius) else r
-                base = [pick(r, ("rrnn_vel", "actual")) for r in per_seed]
-                scenes = [b.index.get_level_values("scene").to_numpy() for b in base]
-                n = int(np.mean([len(b) for b in base]))
-                if n == 0:
+        for pred in horizons:
+            spec = spec_for_horizon(pred)
+            seeds_cell = None
+            if camp is None:
+                test = _test(path, spec, a.test_windows)
+                per_seed = [_records(_trained(path, ds, spec, s, budget, out), test) for s in seeds]
+            else:
+                found_table, dirs, lines = _from_campaign(camp, ds, pred, seeds)
+                for line in lines:
+                    print(line)
+                if not dirs:
+                    print(f"skipped: {ds} at {pred} steps: no seed of {a.seeds} with {' and '.join(MODELS)} "
+                          f"finished in campaign {camp.config.name}")
                     continue
-                fde = seed_scene_interval([b["fde_mean_fb"].to_numpy() for b in base], scenes)
-                row: list[Any] = [ds, pred, group, n, fde.text("{:.3f}")]
-                entry: dict[str, Any] = {"dataset": ds, "pred_len": pred, "group": group, "targets": n}
-                for setting in SETTINGS[1:]:
-                    # paired by target; cv / goal only where they replaced the plan (elsewhere the difference is 0)
-                    diffs, where = [], []
-                    for r, b in zip(per_seed, base, strict=True):
-                        other = pick(r, setting).reindex(b.index)
-                        keep = other["robot_future_replaced"].fillna(False).to_numpy(bool) if setting[1] != "actual" \
-                            else np.ones(len(b), bool)
-                        diffs.append((other["fde_mean_fb"].to_numpy() - b["fde_mean_fb"].to_numpy())[keep])
-                        where.append(b.index.get_level_values("scene").to_numpy()[keep])
-                    iv = seed_scene_interval(diffs, where)
-                    row.append(iv.text("{:+.4f}") + ("" if not iv.holds(0.0) else " (n.s.)"))
-                    entry[f"{setting[0]}:{setting[1]} - actual"] = [iv.mean, iv.lo, iv.hi]
-                rows.append(row)
-                report.append(entry)
-    header = ["dataset", "horizon", "group", "targets (mean over seeds)", "FDE, actual plan", "cv - actual",
-              "goal - actual", "no robot - actual"]
+                test = _test(path or str(found_table), spec, a.test_windows)
+                per_seed = [_records({m: registry.load(d) for m, d in run_dirs.items()}, test)
+                            for run_dirs in dirs.values()]
+                seeds_cell = f"{','.join(map(str, dirs))} ({len(dirs)} of {len(seeds)})"
+            r, e = _rows(ds, pred, per_seed, seeds_cell)
+            rows += r
+            report += e
+    if camp is not None and not rows:
+        print(f"nothing scored for the datasets, horizons {a.horizons} and seeds {a.seeds} asked (the skipped "
+              f"lines above; `trajkit campaign status {camp.path}`); nothing written; {time.perf_counter() - t0:.0f} s")
+        return
+    header = ["dataset", "horizon"] + (["seeds"] if camp is not None else []) + [
+        "group", "targets (mean over seeds)", "FDE, actual plan", "cv - actual", "goal - actual",
+        "no robot - actual"]
     md = markdown.table(header, rows) + "\n"
+    trained = ("trained alike" if camp is None else
+               f"trained alike, each to convergence in campaign {camp.config.name} ({camp.path})")
+    seeds_text = (f"seeds {a.seeds}" if camp is None else
+                  "the seeds whose runs of both models finished (column seeds)")
     md += (f"FDE (m) of RRNN-Vel's mean-feedback roll-out with its actual robot plan, and the change in FDE when the "
            f"plan is replaced by a constant-velocity guess (cv), by the goal alone (goal), or when the model has no "
-           f"robot input (the ablation, trained alike); mean over seeds {a.seeds} with a 95 % interval over seeds and "
+           f"robot input (the ablation, {trained}); mean over {seeds_text} with a 95 % interval over seeds and "
            f"scenes; (n.s.): the interval holds 0, not measurably apart. Positive: the actual plan helps.\n")
     name = "plan_worth_" + "_".join(ds for ds, _ in datasets)
+    if camp is not None:
+        name += f"_campaign_{camp.config.name}_h{'_'.join(map(str, horizons))}"
     (out / f"{name}.md").write_text(md)
     (out / f"{name}.json").write_text(json.dumps(report, indent=2) + "\n")
     print(md)
-    print(f"budgets: {json.dumps({k: list(v) for k, v in budgets.items()})} (others {a.epochs} x {a.windows}); "
-          f"{time.perf_counter() - t0:.0f} s")
+    if camp is None:
+        print(f"budgets: {json.dumps({k: list(v) for k, v in budgets.items()})} (others {a.epochs} x {a.windows}); "
+              f"{time.perf_counter() - t0:.0f} s")
+    else:
+        print(f"models: campaign {camp.config.name} ({camp.path}); {out / name}.md; {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -370,3 +370,15 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
            "test": overall, "commit": source_commit(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     write_text_atomic(d / RUN_FILE, json.dumps(rec, indent=2) + "\n")
     return rec
+
+
+def finished_run(camp: Campaign, model: str, dataset: str, horizon: int, seed: int, fold: int = 0
+                 ) -> tuple[Run | None, Path | None]:
+    """The campaign's run of `model` on `dataset` at `horizon` predicted steps and `seed` (None: it lists none) and
+    its model folder once the run finished (RUN/run.json written; None before): what scripts that score the
+    campaign's models load, so that none re-derives run ids or the done rule."""
+    run = next((r for r in camp.runs if (r.model, r.dataset, r.horizon, r.seed, r.fold)
+                == (model, dataset, horizon, seed, fold)), None)
+    if run is None or not (camp.out / run.id / RUN_FILE).is_file():
+        return run, None
+    return run, camp.out / run.id / "model"
