@@ -213,3 +213,18 @@ def test_a_response_under_a_millimetre_is_said_in_the_table_json_and_figure(data
     monkeypatch.setattr(respond, "TINY_RESPONSE_M", largest / 2)
     assert _response(data, "rrnn").tiny_note == ""
     assert _response(data, "ctrv").tiny_note == ""  # CTRV ignores the plan: said by its own line instead
+
+
+def test_track_top_speed_is_the_robot_of_this_dataset_and_scene():
+    """Two datasets may share a scene name: each robot's cap is its own (m/s over consecutive frames)."""
+    from trajkit.eval.respond import track_top_speed
+
+    rows = []
+    for ds, speed in (("a", 1.0), ("b", 3.0)):
+        rows += [{"dataset": ds, "scene": "s", "frame": f, "x": speed * f / 15.0, "y": 0.0, "controlled": True}
+                 for f in range(5)]
+    rows.append({"dataset": "a", "scene": "s", "frame": 9, "x": 50.0, "y": 0.0, "controlled": True})  # a gap
+    df = pd.DataFrame(rows)
+    assert track_top_speed(df, "a", "s", 15.0) == pytest.approx(1.0)
+    assert track_top_speed(df, "b", "s", 15.0) == pytest.approx(3.0)
+    assert track_top_speed(df, "c", "s", 15.0) is None

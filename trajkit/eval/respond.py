@@ -232,14 +232,15 @@ def load_scenario(model_dir: str | Path, data: str | Path, scene: str, at: float
                     robot=robot_state(batch, 0), targets=targets, agent_ids=ids, robot_id=robot_id,
                     transform=transform if isinstance(transform, dict) else None,
                     data_hash_matches=not getattr(model, "data_hash", "") or model.data_hash == ws.data_hash,
-                    robot_top_speed=track_top_speed(table.df, name, ws.hz))
+                    robot_top_speed=track_top_speed(table.df, dataset, name, ws.hz))
 
 
-def track_top_speed(df: Any, scene: str, hz: float) -> float | None:
-    """The controlled agent's fastest speed (m/s) over consecutive grid frames of its track in `scene` (the
-    planner's lattice stays within it); None without a controlled agent, two consecutive frames or any motion
-    (a robot that never moved sets no cap: the lattice keeps its reference speeds)."""
-    g = df[(df["scene"] == scene) & df["controlled"]].sort_values("frame")
+def track_top_speed(df: Any, dataset: str, scene: str, hz: float) -> float | None:
+    """The controlled agent's fastest speed (m/s) over consecutive grid frames of its track in `scene` of `dataset`
+    (the planner's lattice stays within it; two datasets may share a scene name, as table_ids allows); None without
+    a controlled agent, two consecutive frames or any motion (a robot that never moved sets no cap: the lattice
+    keeps its reference speeds)."""
+    g = df[(df["dataset"] == dataset) & (df["scene"] == scene) & df["controlled"]].sort_values("frame")
     f, xy = g["frame"].to_numpy(), g[["x", "y"]].to_numpy(np.float64)
     step = np.diff(f) == 1
     if not step.any():
