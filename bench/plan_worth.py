@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,12 +37,14 @@ from trajkit.app import train_named
 from trajkit.app.campaign import Campaign, finished_run, load_campaign
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import int_list
+from trajkit.eval.benchmark import parse_horizons
 from trajkit.eval.evaluation import evaluate_model
 from trajkit.eval.intervals import seed_scene_interval
 from trajkit.models import registry
 from trajkit.models.base import MODEL_FILE, TrajectoryModel
 from trajkit.models.training import CHECKPOINT_FILE
-from trajkit.table.windows import HORIZONS, WindowSet, WindowSpec, load_windows, spec_for_horizon, split_windows
+from trajkit.table.windows import WindowSet, WindowSpec, load_windows, spec_for_horizon, split_windows
 
 KEY = ["dataset", "scene", "start_frame", "agent_id"]
 SETTINGS = (("rrnn_vel", "actual"), ("rrnn_vel", "cv"), ("rrnn_vel", "goal"), ("rrnn_vel_norobot", "actual"))
@@ -201,10 +204,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             ap.error(str(e))
     datasets = (_datasets(ap, a.data, names_alone=camp is not None) if a.data is not None else
                 _campaign_datasets(camp) if camp is not None else _datasets(ap, DEFAULT_DATA))
-    seeds = [int(s) for s in a.seeds.split(",")]
-    horizons = [int(h) for h in a.horizons.split(",")]
-    if any(h not in HORIZONS for h in horizons):
-        ap.error(f"--horizons {a.horizons}: the paper's are {', '.join(map(str, HORIZONS))}")
+    seeds = int_list(a.seeds, "--seeds")
+    horizons = parse_horizons(a.horizons)
     t0 = time.perf_counter()
     rows: list[list[Any]] = []
     report: list[dict[str, Any]] = []
@@ -261,4 +262,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except TrajkitError as e:  # a user's mistake (a missing table, an unknown model): one line, exit 2
+        print(f"{Path(__file__).name}: error: {e}", file=sys.stderr)
+        sys.exit(2)

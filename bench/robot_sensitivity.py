@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,11 +36,13 @@ from trajkit.app import train_named
 from trajkit.app.campaign import Campaign, finished_run, load_campaign
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
+from trajkit.core.ranges import int_list
+from trajkit.eval.benchmark import parse_horizons
 from trajkit.eval.evaluation import evaluate_model
 from trajkit.eval.intervals import Interval, seed_scene_interval, t_interval
 from trajkit.eval.sensitivity import plan_sensitivity
 from trajkit.models import registry
-from trajkit.table.windows import HORIZONS, WindowSpec, load_windows, split_windows
+from trajkit.table.windows import WindowSpec, load_windows, spec_for_horizon, split_windows
 
 MODELS = ("rrnn_vel", "rrnn_vel_es", "rrnn_vel_norobot")
 SENS = ("all", "within 5 m", "within 2 m")
@@ -149,11 +152,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     if (a.obs is not None or a.pred is not None) and (a.horizons is not None or camp is not None):
         ap.error("--obs/--pred or --horizons (the paper's pairing; always with --campaign), not both")
     horizons = a.horizons if a.horizons is not None else "12,20" if camp is not None else None
-    if horizons is not None and any(int(h) not in HORIZONS for h in horizons.split(",")):
-        ap.error(f"--horizons {horizons}: the paper's are {', '.join(map(str, HORIZONS))}")
-    specs = ([WindowSpec(HORIZONS[int(h)], int(h)) for h in horizons.split(",")] if horizons is not None else
+    specs = ([spec_for_horizon(h) for h in parse_horizons(horizons)] if horizons is not None else
              [WindowSpec(a.obs or 12, a.pred or 8)])
-    seeds = [int(s) for s in a.seeds.split(",")]
+    seeds = int_list(a.seeds, "--seeds")
     if a.data is not None:
         items = [item.partition("=") for item in a.data.split(",")]
     elif camp is not None:
@@ -224,4 +225,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except TrajkitError as e:  # a user's mistake (a missing table, an unknown model): one line, exit 2
+        print(f"{Path(__file__).name}: error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -207,7 +207,7 @@ def test_a_run_without_weights_packages_too(root, runs):
         pretrained_pack.package_run(runs[1] / "ctrv@synth_h8_f0_s0", name="ctrv@h", half=True)
 
 
-def test_the_best_seed_of_a_campaign_ships_under_the_name(runs, tmp_path):
+def test_the_best_seed_of_a_campaign_ships_under_the_name(runs, tmp_path, monkeypatch):
     """`trajkit campaign package`: of several finished seeds the best roll-out validation ships; CTRV (no weights)
     is not packaged (it loads by name)."""
     import shutil
@@ -230,3 +230,12 @@ def test_the_best_seed_of_a_campaign_ships_under_the_name(runs, tmp_path):
     (s1 / "run.json").write_text(json.dumps(rec))
     assert _run("campaign", "package", tmp_path / "c.toml", "--root", tmp_path / "pre").exit_code == 0
     assert json.loads((tmp_path / "pre" / NAME / "card.json").read_text())["seed"] == 0
+    before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "pre").rglob("*"))
+    monkeypatch.setattr(pretrained, "SIZE_LIMIT_BYTES", 10)  # every model refused: nothing may change
+    rec.update(best_select_value=rec["best_select_value"] / 8)
+    (s1 / "run.json").write_text(json.dumps(rec))
+    r = _run("campaign", "package", tmp_path / "c.toml", "--root", tmp_path / "pre")
+    assert r.exit_code == 2 and "MB limit" in r.output and "Traceback" not in r.output, r.output
+    assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "pre").rglob("*")) == before
+    assert json.loads((tmp_path / "pre" / NAME / "card.json").read_text())["seed"] == 0
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".pre.")]

@@ -174,10 +174,18 @@ def best_seeds(campaign_file: str | Path) -> dict[str, Path]:
 def package_campaign(campaign_file: str | Path, half: bool = False, root: str | Path | None = None,
                      max_windows: int | None = None) -> str:
     """Package the best seed of every finished learned model of a campaign (`best_seeds`), replacing what is shipped
-    under those names; one summary line per model, then the total size."""
+    under those names; all of them or none (built in a copy of the pretrained folder that replaces it at the end:
+    one model refused, e.g. over the size limit or a float16 change of 1 mm or more, leaves the folder as it was).
+    One summary line per model; the last one gives the total size."""
     chosen = best_seeds(campaign_file)
     if not chosen:
         return f"{campaign_file}: no finished learned run to package yet\n"
-    lines = [package_run(d, name=name, half=half, root=root, max_windows=max_windows, replace=True)
-             for name, d in chosen.items()]
-    return "\n".join(lines) + "\n"
+    base = Path(root) if root is not None else pretrained.root()
+    with atomic_dir(base) as tmp:
+        if base.is_dir():
+            shutil.copytree(base, tmp, symlinks=True)
+        else:
+            tmp.mkdir(parents=True)
+        lines = [package_run(d, name=name, half=half, root=tmp, max_windows=max_windows, replace=True)
+                 for name, d in chosen.items()]
+    return "\n".join(line.replace(str(tmp), str(base)) for line in lines) + "\n"

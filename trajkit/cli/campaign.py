@@ -1,5 +1,5 @@
-"""`trajkit campaign run|status|report`: the resumable training campaign of the trained zoo (trajkit.app.campaign,
-trajkit.app.campaign_report)."""
+"""`trajkit campaign run|status|report|package`: the resumable training campaign of the trained zoo
+(trajkit.app.campaign, trajkit.app.campaign_report, trajkit.app.pretrained_pack)."""
 
 from __future__ import annotations
 
@@ -47,7 +47,9 @@ def campaign_report(campaign_file: str, out: str) -> None:
 
 @campaign.command("package")
 @click.argument("campaign_file", type=click.Path(path_type=str))
-@click.option("--half", is_flag=True, help="Store weights as float16 where the measured test change is under 1 mm.")
+@click.option("--half", is_flag=True,
+              help="Store weights as float16; a model whose measured test change is 1 mm or more is refused, and then "
+                   "nothing is packaged.")
 @click.option("--max-windows", type=ranged("max_windows"), default=None,
               help="With --half: test windows the change is measured on (seeded draw).")
 @click.option("--root", default=None, type=click.Path(path_type=str),

@@ -139,3 +139,14 @@ def _number(r: Range, value: Any) -> float:
         raise TrajkitError(f"{r.option} must be {'a whole number' if r.integer else 'a finite number'}, got "
                            f"{value!r}")
     return number
+
+
+def int_list(spec: str, option: str) -> list[int]:
+    """A comma-separated list of whole numbers (e.g. --seeds 0,1,2); anything else is one error naming the option."""
+    try:
+        values = [int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise TrajkitError(f"{option} must be integers separated by commas, got {spec!r}") from None
+    if not values:
+        raise TrajkitError(f"{option} names no value")
+    return values

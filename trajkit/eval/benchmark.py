@@ -28,6 +28,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, check_writable, ensure_writable_dir, write_texts
 from trajkit.core.provenance import code_hash
+from trajkit.core.ranges import int_list
 from trajkit.eval import metrics, protocols, robot_futures
 from trajkit.eval.evaluation import METRICS, close_group, evaluate_model, headline, summarise
 from trajkit.eval.metrics import CLOSE_RANGES_M, PERSON_RADIUS_M, ROBOT_RADIUS_M
@@ -111,17 +112,12 @@ def parse_models(spec: str) -> list[str]:
 def parse_horizons(spec: str, any_length: bool = False) -> list[int]:
     """Comma-separated prediction horizons, each one of the paper's (8, 12, 20), or any positive length when
     `any_length` (the observed length is given separately)."""
-    try:
-        hs = [int(s) for s in spec.split(",") if s.strip()]
-    except ValueError:
-        raise TrajkitError(f"--horizons must be integers separated by commas, got {spec!r}") from None
+    hs = int_list(spec, "--horizons")
     for h in hs:
         if not any_length:
             spec_for_horizon(h)
         elif h < 1:
             raise TrajkitError(f"a prediction horizon must be at least 1 step, got {h}")
-    if not hs:
-        raise TrajkitError("--horizons names no horizon")
     return hs
 
 
