@@ -14,6 +14,9 @@ from trajkit.table.schema import read_table
 
 def test_demo_runs_the_whole_mission(tmp_path, monkeypatch):
     from trajkit.eval import respond_figure
+    from trajkit.models import pretrained
+
+    monkeypatch.setenv(pretrained.ENV, str(tmp_path / "no_pretrained"))  # the bench's model, whatever is shipped
 
     drawn = []
     real = respond_figure.response_figure
@@ -76,3 +79,5 @@ def test_demo_responds_with_the_shipped_herd_model_where_the_build_has_one(tmp_p
     model, obs, pred, which = demo.respond_model(info)
     assert (model, obs, pred) == (demo.SHIPPED_HERD, 20, 12)
     assert which == f"the shipped herd model {demo.SHIPPED_HERD}: 4200 optimiser steps, converged"
+    (folder / "card.json").write_text(json.dumps({"horizon": {"obs_len": 20, "pred_len": 12}, "steps": 9}))
+    assert demo.respond_model(info)[3] == f"the shipped herd model {demo.SHIPPED_HERD}: 9 optimiser steps"

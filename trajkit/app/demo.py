@@ -50,9 +50,10 @@ def respond_model(info: dict[str, object]) -> tuple[str, int, int, str]:
     found = pretrained.shipped()
     if SHIPPED_HERD in found:
         card = pretrained.read_card(found[SHIPPED_HERD])
-        hz, conv = card.get("horizon", {}), {True: "converged", False: "not converged"}.get(card.get("converged"), "")
+        hz = card.get("horizon") or pretrained.load(SHIPPED_HERD).horizon  # the card copies the model's record
+        conv = {True: ", converged", False: ", not converged"}.get(card.get("converged"), "")
         return (SHIPPED_HERD, int(hz["obs_len"]), int(hz["pred_len"]),
-                f"the shipped herd model {SHIPPED_HERD}: {card.get('steps', '?')} optimiser steps, {conv}")
+                f"the shipped herd model {SHIPPED_HERD}: {card.get('steps', '?')} optimiser steps{conv}")
     return (str(info["cache_dir"]), int(str(info["obs"])), int(str(info["horizon"])),
             f"no shipped herd model ({SHIPPED_HERD}) in this build: the quick bench's RRNN-Vel, a few optimiser "
             "steps, not a converged model")
