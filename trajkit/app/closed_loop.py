@@ -33,6 +33,7 @@ from trajkit.core.errors import TrajkitError
 from trajkit.core.io import check_writable, write_report
 from trajkit.core.progress import progress
 from trajkit.core.ranges import check_range
+from trajkit.eval.intervals import t_interval
 from trajkit.models.base import TrajectoryModel
 from trajkit.planning.loop import CRUISE_MPS, GOAL_RADIUS_M, LoopSettings, replan, straight_path
 from trajkit.sim.counterfactual import HerdReplay, follow
@@ -175,11 +176,11 @@ def paired_against_straight(df: pd.DataFrame, metric: str = "intrusion_cow_s") -
         d = (df[df["policy"] == policy].set_index("episode")[metric] - base).dropna().to_numpy(float)
         n = len(d)
         se = float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
-        half = float(stats.t.ppf(0.975, n - 1) * se) if n > 1 else float("nan")
+        iv = t_interval(d) if n > 1 and np.isfinite(d).all() else None
         p = float(stats.wilcoxon(d).pvalue) if n >= 5 and np.any(d != 0) else None
         out.append({"policy": policy, "metric": metric, "episodes": n, "mean_diff": float(d.mean()), "se": se,
-                    "ci95": [float(d.mean()) - half, float(d.mean()) + half], "fewer_in": int((d < 0).sum()),
-                    "wilcoxon_p": p})
+                    "ci95": [iv.lo, iv.hi] if iv is not None else [float("nan"), float("nan")],
+                    "fewer_in": int((d < 0).sum()), "wilcoxon_p": p})
     return out
 
 
