@@ -16,8 +16,9 @@ cached under --out (a rerun only scores). With --campaign nothing trains: the mo
 runs of rrnn_vel and rrnn_vel_norobot (`trajkit campaign run`; trajkit.app.campaign.finished_run), on the tables of
 those runs unless --data names them (default: the campaign's datasets with both models); a run not finished is one
 `skipped:` line and its seed is left out of that dataset and horizon (the table's `seeds` column says which).
-Writes plan_worth_<datasets>.md / .json (with --campaign plan_worth_<datasets>_campaign_<name>_h<horizons>) there
-and prints the table; the last line gives the wall time.
+Writes plan_worth_<datasets>_h<horizons>.md / .json (with --campaign
+plan_worth_<datasets>_campaign_<name>_h<horizons>), both or neither, there and prints the table; the last
+line gives the wall time.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from trajkit.app import train_named
 from trajkit.app.campaign import Campaign, finished_run, load_campaign
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
+from trajkit.core.io import write_texts
 from trajkit.core.ranges import int_list
 from trajkit.eval.benchmark import parse_horizons
 from trajkit.eval.evaluation import evaluate_model
@@ -248,11 +250,9 @@ def main(argv: Sequence[str] | None = None) -> None:
            f"plan is replaced by a constant-velocity guess (cv), by the goal alone (goal), or when the model has no "
            f"robot input (the ablation, {trained}); mean over {seeds_text} with a 95 % interval over seeds and "
            f"scenes; (n.s.): the interval holds 0, not measurably apart. Positive: the actual plan helps.\n")
-    name = "plan_worth_" + "_".join(ds for ds, _ in datasets)
-    if camp is not None:
-        name += f"_campaign_{camp.config.name}_h{'_'.join(map(str, horizons))}"
-    (out / f"{name}.md").write_text(md)
-    (out / f"{name}.json").write_text(json.dumps(report, indent=2) + "\n")
+    source = "" if camp is None else f"_campaign_{camp.config.name}"
+    name = "plan_worth_" + "_".join(ds for ds, _ in datasets) + source + f"_h{'_'.join(map(str, horizons))}"
+    write_texts(out, {f"{name}.json": json.dumps(report, indent=2) + "\n", f"{name}.md": md})
     print(md)
     if camp is None:
         print(f"budgets: {json.dumps({k: list(v) for k, v in budgets.items()})} (others {a.epochs} x {a.windows}); "
