@@ -35,7 +35,8 @@ import numpy as np
 import pandas as pd
 
 from trajkit.app import train_named
-from trajkit.app.campaign import Campaign, finished_run, load_campaign
+from trajkit.app.campaign import Campaign, finished_seeds, load_campaign
+from trajkit.cli.base import named_tables
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import write_texts
@@ -67,18 +68,6 @@ def _budgets(ap: argparse.ArgumentParser, spec: str) -> dict[str, tuple[int, int
     return out
 
 
-def _datasets(ap: argparse.ArgumentParser, spec: str, names_alone: bool = False) -> list[tuple[str, str]]:
-    """(name, table) pairs from 'citr=out/citr,...'; with `names_alone` (--campaign) a bare name has table ''
-    (the campaign's). A malformed item is one line, exit 2."""
-    out = []
-    for item in filter(None, spec.split(",")):
-        ds, _, path = item.partition("=")
-        if not (ds and (path or (names_alone and "=" not in item))):
-            ap.error(f"--data {item!r}: expected NAME=TABLE, e.g. citr=out/citr" + (" (or NAME)" * names_alone))
-        out.append((ds, path))
-    return out
-
-
 def _trained(path: str, ds: str, spec: WindowSpec, seed: int, budget: tuple[int, int], out: Path
              ) -> dict[str, TrajectoryModel]:
     """Per model, the one trained on this dataset with this seed under `out` (trained once, then from the cache)."""
@@ -95,23 +84,13 @@ def _trained(path: str, ds: str, spec: WindowSpec, seed: int, budget: tuple[int,
 
 def _from_campaign(camp: Campaign, ds: str, pred: int, seeds: Sequence[int]
                    ) -> tuple[str | None, dict[int, dict[str, Path]], list[str]]:
-    """The table of the campaign's runs on `ds` at `pred` steps, per seed with every model finished its model
-    folders, and one `skipped:` line per run missing or not finished."""
-    table, found, lines = None, {}, []
-    for s in seeds:
-        dirs = {}
-        for name in MODELS:
-            run, model_dir = finished_run(camp, name, ds, pred, s)
-            if run is None:
-                lines.append(f"skipped: {name} on {ds} at {pred} steps, seed {s}: not in campaign {camp.path}")
-            elif model_dir is None:
-                lines.append(f"skipped: {run.id} not finished")
-            else:
-                dirs[name] = model_dir
-                table = table or run.data
-        if len(dirs) == len(MODELS):
-            found[s] = dirs
-    return table, found, lines
+    """The table of the campaign's runs on `ds` at `pred` steps, the seeds with every model finished (their model
+    folders), and the `skipped:` lines (campaign.finished_seeds, per model)."""
+    per_model = {name: finished_seeds(camp, name, ds, pred, seeds) for name in MODELS}
+    both = [s for s in seeds if all(s in dirs for dirs, _, _ in per_model.values())]
+    table = next((t for _, t, _ in per_model.values() if t), None)
+    lines = [line for _, _, ls in per_model.values() for line in ls]
+    return table, {s: {name: per_model[name][0][s] for name in MODELS} for s in both}, lines
 
 
 def _test(path: str, spec: WindowSpec, n: int) -> WindowSet:
@@ -204,8 +183,11 @@ def main(argv: Sequence[str] | None = None) -> None:
             camp = load_campaign(a.campaign)
         except TrajkitError as e:
             ap.error(str(e))
-    datasets = (_datasets(ap, a.data, names_alone=camp is not None) if a.data is not None else
-                _campaign_datasets(camp) if camp is not None else _datasets(ap, DEFAULT_DATA))
+    try:
+        datasets = (named_tables(a.data, names_alone=camp is not None) if a.data is not None else
+                    _campaign_datasets(camp) if camp is not None else named_tables(DEFAULT_DATA))
+    except TrajkitError as e:
+        ap.error(str(e))
     seeds = int_list(a.seeds, "--seeds")
     horizons = parse_horizons(a.horizons)
     t0 = time.perf_counter()

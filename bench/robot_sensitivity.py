@@ -33,7 +33,8 @@ import numpy as np
 import pandas as pd
 
 from trajkit.app import train_named
-from trajkit.app.campaign import Campaign, finished_run, load_campaign
+from trajkit.app.campaign import finished_seeds, load_campaign
+from trajkit.cli.base import named_tables
 from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.ranges import int_list
@@ -88,25 +89,6 @@ def _trained(ds: str, path: str, name: str, spec: WindowSpec, seeds: Sequence[in
     return dirs
 
 
-def _from_campaign(camp: Campaign, ds: str, name: str, pred: int, seeds: Sequence[int]
-                   ) -> tuple[dict[int, Path], str | None, list[str]]:
-    """Per seed, the model folder of the campaign's finished run of `name` on `ds` at `pred` steps; its table; and
-    the `skipped:` lines (one for a model the campaign lists no run of, one per run not finished)."""
-    dirs, table, lines = {}, None, []
-    found = {s: finished_run(camp, name, ds, pred, s) for s in seeds}
-    if all(run is None for run, _ in found.values()):
-        return {}, None, [f"skipped: {name} on {ds} at {pred} steps: no run in campaign {camp.path}"]
-    for s, (run, model_dir) in found.items():
-        if run is None:
-            lines.append(f"skipped: {name} on {ds} at {pred} steps, seed {s}: not in campaign {camp.path}")
-        elif model_dir is None:
-            lines.append(f"skipped: {run.id} not finished")
-        else:
-            dirs[s] = model_dir
-            table = table or run.data
-    return dirs, table, lines
-
-
 def _score(dirs: dict[int, Path], test: Any) -> tuple[list[dict[str, Any]], dict[str, Interval | None], int]:
     """Each seed's sensitivity and errors, the intervals over seeds (SENS and ERRORS), and the targets within 5 m
     (the same test windows for every seed)."""
@@ -155,15 +137,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     specs = ([spec_for_horizon(h) for h in parse_horizons(horizons)] if horizons is not None else
              [WindowSpec(a.obs or 12, a.pred or 8)])
     seeds = int_list(a.seeds, "--seeds")
-    if a.data is not None:
-        items = [item.partition("=") for item in a.data.split(",")]
-    elif camp is not None:
-        items = [(ds, "", "") for ds in dict.fromkeys(r.dataset for r in camp.runs if r.model == "rrnn_vel_norobot")]
-    else:
-        items = [item.partition("=") for item in "citr=out/citr,herd=out/herd_truth".split(",")]
-    for ds, eq, path in items:
-        if not (ds and (path or (camp is not None and not eq))):
-            ap.error(f"--data {ds + eq + path!r}: expected NAME=TABLE, e.g. citr=out/citr")
+    try:
+        items = (named_tables(a.data, names_alone=camp is not None) if a.data is not None else
+                 [(ds, "") for ds in dict.fromkeys(r.dataset for r in camp.runs if r.model == "rrnn_vel_norobot")]
+                 if camp is not None else named_tables("citr=out/citr,herd=out/herd_truth"))
+    except TrajkitError as e:
+        ap.error(str(e))
     models = a.models.split(",")
     if camp is not None:
         for name in [m for m in models if all(r.model != m for r in camp.runs)]:
@@ -171,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             models.remove(name)
     rows, report = [], []
     t0 = time.perf_counter()
-    for ds, _, path in items:
+    for ds, path in items:
         for spec in specs:
             found: dict[str, dict[int, Path]] = {}
             table = path
@@ -179,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 if camp is None:
                     found[name] = _trained(ds, path, name, spec, seeds, a, out)
                     continue
-                found[name], run_table, lines = _from_campaign(camp, ds, name, spec.pred_len, seeds)
+                found[name], run_table, lines = finished_seeds(camp, name, ds, spec.pred_len, seeds)
                 table = table or run_table or ""
                 for line in lines:
                     print(line)

@@ -41,6 +41,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from trajkit.cli.base import named_tables  # noqa: E402
 from trajkit.core.provenance import source_commit  # noqa: E402
 
 
@@ -133,8 +134,7 @@ def main() -> None:
     print(head, flush=True)
     results: list[dict[str, Any]] = []
     lines = []
-    for item in filter(None, a.data.split(",")):
-        ds, _, path = item.partition("=")
+    for ds, path in named_tables(a.data):
         for model in filter(None, a.models.split(",")):
             old = train(base, model, path, a, out / f"{ds}_{model}_old", a.windows, a.epochs)
             new = train(REPO, model, path, a, out / f"{ds}_{model}_new", a.windows, a.epochs)

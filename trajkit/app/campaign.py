@@ -24,6 +24,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -382,3 +383,24 @@ def finished_run(camp: Campaign, model: str, dataset: str, horizon: int, seed: i
     if run is None or not (camp.out / run.id / RUN_FILE).is_file():
         return run, None
     return run, camp.out / run.id / "model"
+
+
+def finished_seeds(camp: Campaign, model: str, dataset: str, horizon: int, seeds: Sequence[int]
+                   ) -> tuple[dict[int, Path], str | None, list[str]]:
+    """Per seed, the model folder of `model`'s finished run on `dataset` at `horizon` steps (`finished_run`); the
+    runs' table; and one `skipped:` line per run not finished or not listed (one line when the campaign lists no
+    run of the model there at all): what the scripts scoring a campaign's models print and use."""
+    found = {s: finished_run(camp, model, dataset, horizon, s) for s in seeds}
+    if all(run is None for run, _ in found.values()):
+        return {}, None, [f"skipped: {model} on {dataset} at {horizon} steps: no run in campaign {camp.path}"]
+    dirs, table, lines = {}, None, []
+    for s, (run, model_dir) in found.items():
+        if run is None:
+            lines.append(f"skipped: {model} on {dataset} at {horizon} steps, seed {s}: not in campaign {camp.path}")
+        elif model_dir is None:
+            lines.append(f"skipped: {run.id} not finished")
+        else:
+            dirs[s] = model_dir
+            table = table or run.data
+    return dirs, table, lines
+

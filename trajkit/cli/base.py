@@ -100,6 +100,19 @@ def csv_list(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
 
+def named_tables(spec: str, option: str = "--data", names_alone: bool = False) -> list[tuple[str, str]]:
+    """(name, table) pairs of a 'citr=out/citr,herd=out/herd' option; with `names_alone` a bare name has table ''
+    (e.g. a campaign's own). A malformed item is one error naming the option."""
+    out = []
+    for item in filter(None, (x.strip() for x in spec.split(","))):
+        name, eq, path = item.partition("=")
+        if not (name and (path or (names_alone and not eq))):
+            raise TrajkitError(f"{option} {item!r}: expected NAME=TABLE, e.g. citr=out/citr"
+                               + (" (or NAME)" if names_alone else ""))
+        out.append((name, path))
+    return out
+
+
 def executor_options(executor_help: str) -> Any:
     """--executor, --workers and --ray-address of the commands whose units of work (sources, bags) run on trajkit's
     executors (trajkit.core.executors)."""
