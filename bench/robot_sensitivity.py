@@ -29,7 +29,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from trajkit.app import train_named
@@ -40,7 +39,7 @@ from trajkit.core.errors import TrajkitError
 from trajkit.core.ranges import int_list
 from trajkit.eval.benchmark import parse_horizons
 from trajkit.eval.evaluation import evaluate_model
-from trajkit.eval.intervals import Interval, seed_scene_interval, t_interval
+from trajkit.eval.intervals import Interval, seed_interval, seed_scene_interval
 from trajkit.eval.sensitivity import plan_sensitivity
 from trajkit.models import registry
 from trajkit.table.windows import WindowSpec, load_windows, spec_for_horizon, split_windows
@@ -48,15 +47,6 @@ from trajkit.table.windows import WindowSpec, load_windows, spec_for_horizon, sp
 MODELS = ("rrnn_vel", "rrnn_vel_es", "rrnn_vel_norobot")
 SENS = ("all", "within 5 m", "within 2 m")
 ERRORS = ("ade", "fde", "fde_5m")
-
-
-def _seed_interval(values: Sequence[float]) -> Interval | None:
-    """The mean over seeds of a per-seed figure with its 95 % Student t interval over the seeds (t_interval; one
-    finite seed: the value alone); None when no seed has a finite value."""
-    vals = [float(v) for v in values if np.isfinite(v)]
-    if len(vals) < 2:
-        return Interval(vals[0], vals[0], vals[0], seeds=1, scenes=0) if vals else None
-    return t_interval(vals)
 
 
 def _error_interval(recs: Sequence[pd.DataFrame], column: str) -> Interval | None:
@@ -101,7 +91,7 @@ def _score(dirs: dict[int, Path], test: Any) -> tuple[list[dict[str, Any]], dict
         close.append(rec[rec["robot_dist"] <= 5.0])
         per_seed.append({"seed": s, **sens, "ade": float(rec["ade_mean_fb"].mean()),
                          "fde": float(rec["fde_mean_fb"].mean()), "fde_5m": float(close[-1]["fde_mean_fb"].mean())})
-    ivs = {k: _seed_interval([p[k] for p in per_seed]) for k in SENS}
+    ivs = {k: seed_interval([p[k] for p in per_seed]) for k in SENS}
     ivs |= {"ade": _error_interval(recs, "ade_mean_fb"), "fde": _error_interval(recs, "fde_mean_fb"),
             "fde_5m": _error_interval(close, "fde_mean_fb")}
     return per_seed, ivs, int(per_seed[0]["targets within 5 m"])

@@ -41,6 +41,7 @@ from trajkit.table.windows import HORIZONS, spec_for_horizon
 
 LOCK_FILE = "campaign.lock"
 RUN_FILE = "run.json"
+MODEL_DIR = "model"  # RUN/model, the run's trained folder (Campaign.model_dir)
 FAILED_FILE = "failed.json"  # a run that could not train or score: its error (retried by the next campaign run)
 
 
@@ -106,6 +107,10 @@ class Campaign:
     @property
     def out(self) -> Path:
         return Path(self.config.out)
+
+    def model_dir(self, run: Run) -> Path:
+        """RUN/model: the run's `trajkit train` folder (its checkpoint while training, its weights once done)."""
+        return self.out / run.id / MODEL_DIR
 
 
 _RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_dir", "resume"}
@@ -223,7 +228,7 @@ def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
         return "running"
     if (d / FAILED_FILE).is_file():
         return "failed"
-    return "stopped" if (d / "model" / CHECKPOINT_FILE).is_file() else "left"
+    return "stopped" if (camp.model_dir(run) / CHECKPOINT_FILE).is_file() else "left"
 
 
 def run_record(camp: Campaign, run: Run) -> dict[str, Any] | None:
@@ -234,7 +239,7 @@ def run_record(camp: Campaign, run: Run) -> dict[str, Any] | None:
 
 def _log(camp: Campaign, run: Run) -> list[dict[str, Any]]:
     try:
-        return read_log(camp.out / run.id / "model")
+        return read_log(camp.model_dir(run))
     except (OSError, ValueError):
         return []
 
@@ -338,7 +343,7 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
 
     c, d = camp.config, camp.out / run.id
     spec = spec_for_horizon(run.horizon)
-    model_dir = d / "model"
+    model_dir = camp.model_dir(run)
     t0 = time.perf_counter()
     if not (model_dir / "model.json").is_file() or (model_dir / CHECKPOINT_FILE).is_file():
         train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed,
@@ -380,9 +385,9 @@ def finished_run(camp: Campaign, model: str, dataset: str, horizon: int, seed: i
     campaign's models load, so that none re-derives run ids or the done rule."""
     run = next((r for r in camp.runs if (r.model, r.dataset, r.horizon, r.seed, r.fold)
                 == (model, dataset, horizon, seed, fold)), None)
-    if run is None or not (camp.out / run.id / RUN_FILE).is_file():
+    if run is None or run_state(camp, run, None) != "done":
         return run, None
-    return run, camp.out / run.id / "model"
+    return run, camp.model_dir(run)
 
 
 def finished_seeds(camp: Campaign, model: str, dataset: str, horizon: int, seeds: Sequence[int]

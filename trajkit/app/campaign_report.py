@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from trajkit.core import markdown
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, json_safe
 from trajkit.eval import curves
-from trajkit.eval.intervals import Interval, t_interval
+from trajkit.eval.intervals import Interval, seed_interval
 from trajkit.models.training import LOG_FILE
 
 REPORT_FILE = "results.md"
@@ -48,19 +49,20 @@ def report(path: str | Path, out: str | Path) -> str:
     check_out(camp, out)
     lock = runner_lock(camp.out)
     states = {r.id: run_state(camp, r, lock) for r in camp.runs}
-    finished = [(r, rec) for r in camp.runs if states[r.id] == "done" and (rec := run_record(camp, r)) is not None]
+    finished = [(r, rec) for r in camp.runs if (rec := run_record(camp, r)) is not None]  # done: run.json written
     datasets = list(dict.fromkeys(r.dataset for r in camp.runs))
+    order = model_order(camp)
     with atomic_dir(out) as stage:
         stage.mkdir()
         figures: dict[str, tuple[str | None, list[curves.Run], list[str]]] = {}
         for ds in datasets:
-            logged, unreadable = learning_curves(camp, ds, states)
+            logged, unreadable = learning_curves(camp, ds, states, order)
             name = None
             if logged:
                 name = f"curves_{re.sub(r'[^A-Za-z0-9_.-]+', '_', ds)}.png"
                 curves.plot_runs(logged, stage / name, title=f"{ds}: learning curves (campaign {camp.config.name})")
             figures[ds] = (name, logged, unreadable)
-        md, data = results(camp, states, finished, figures)
+        md, data = results(camp, states, finished, figures, order)
         (stage / JSON_FILE).write_text(json.dumps(json_safe(data), indent=1) + "\n")
         (stage / REPORT_FILE).write_text(md)
     n_fig = sum(f[0] is not None for f in figures.values())
@@ -83,13 +85,18 @@ def check_out(camp: Campaign, out: Path) -> None:
                            "the report replaces its folder whole, so give a new folder or a previous report's")
 
 
-def learning_curves(camp: Campaign, dataset: str, states: dict[str, str]) -> tuple[list[curves.Run], list[str]]:
+def model_order(camp: Campaign) -> dict[str, int]:
+    """Each model's rank in the campaign file's order (tables and figures list models so)."""
+    return {m: i for i, m in enumerate(dict.fromkeys(r.model for r in camp.runs))}
+
+
+def learning_curves(camp: Campaign, dataset: str, states: dict[str, str], order: dict[str, int]
+                    ) -> tuple[list[curves.Run], list[str]]:
     """The training logs of `dataset`'s runs, finished or not (labelled model, horizon and seed, with the state of
-    one not done), and the ids of runs whose log cannot be read (one being written)."""
+    one not done; models in `order`), and the ids of runs whose log cannot be read (one being written)."""
     logged, unreadable = [], []
-    order = {m: i for i, m in enumerate(dict.fromkeys(r.model for r in camp.runs))}
     for r in sorted(camp.runs, key=lambda r: (r.horizon, order[r.model], r.seed)):
-        folder = camp.out / r.id / "model"
+        folder = camp.model_dir(r)
         if r.dataset != dataset or not (folder / LOG_FILE).is_file():
             continue
         try:
@@ -104,11 +111,12 @@ def learning_curves(camp: Campaign, dataset: str, states: dict[str, str]) -> tup
 
 
 def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, dict[str, Any]]],
-            figures: dict[str, tuple[str | None, list[curves.Run], list[str]]]) -> tuple[str, dict[str, Any]]:
+            figures: dict[str, tuple[str | None, list[curves.Run], list[str]]], order: dict[str, int]
+            ) -> tuple[str, dict[str, Any]]:
     """results.md and the results.json object: the head (counts, what the columns mean), then per dataset its
     figure, per horizon its table, run lines, seed summary and robot ablation, then the curves' summary."""
-    order = {m: i for i, m in enumerate(dict.fromkeys(r.model for r in camp.runs))}
-    left = left_line(camp, states)
+    counts = Counter(states.values())
+    left = left_line(camp, counts)
     md = [f"# Campaign {camp.config.name}: results\n",
           f"Campaign file {camp.path}, state in {camp.out}: {len(finished)} of {len(camp.runs)} runs finished"
           + ("" if finished else f" ({NONE_FINISHED})") + f". {left}\n",
@@ -119,7 +127,7 @@ def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, di
           "robot ablation: mean over seeds with a 95 % Student t interval over the per-seed test values.\n"]
     data: dict[str, Any] = {"campaign": camp.config.name, "file": str(camp.path), "state": str(camp.out),
                             "runs": len(camp.runs), "finished": len(finished),
-                            "states": {s: list(states.values()).count(s) for s in sorted(set(states.values()))},
+                            "states": dict(sorted(counts.items())),
                             "not_finished": left, "k": camp.config.k, "datasets": []}
     for ds, (fig, logged, unreadable) in figures.items():
         md.append(f"## {ds}\n")
@@ -145,9 +153,9 @@ def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, di
     return "\n".join(md), data
 
 
-def left_line(camp: Campaign, states: dict[str, str]) -> str:
-    """The one line on the runs not finished yet: how many are left, running, failed, resumable or not started."""
-    n = {s: list(states.values()).count(s) for s in ("done", "running", "failed", "stopped", "left")}
+def left_line(camp: Campaign, n: Counter[str]) -> str:
+    """The one line on the runs not finished yet (`n`: the runs per state): how many are left, running, failed,
+    resumable or not started."""
     if n["done"] == len(camp.runs):
         return f"All {len(camp.runs)} runs finished."
     return (f"Not finished yet: {len(camp.runs) - n['done']} of {len(camp.runs)} runs left ({n['running']} running, "
@@ -231,15 +239,14 @@ def seed_summaries(group: list[tuple[Run, dict[str, Any]]]) -> list[dict[str, An
                                   "seeds_text": (f"{len(seeds)} ({', '.join(map(str, seeds))})" if len(seeds) > 1
                                                  else f"seed {seeds[0]}: {NO_INTERVAL}")}
         for m in SEED_METRICS:
-            vals = finite([t.get(m) for _, t in recs])
-            if len(vals) >= 2:
-                iv = t_interval(vals)
-                s_data["metrics"][m], s_data["cells"][m] = interval_json(iv), iv.text()
-            elif vals:
-                s_data["metrics"][m] = {"value": vals[0], "seeds": 1, "note": NO_INTERVAL}
-                s_data["cells"][m] = fmt(vals[0]) + ("" if len(seeds) == 1 else f" ({NO_INTERVAL})")
-            else:
+            iv = seed_interval([t.get(m) for _, t in recs])
+            if iv is None:
                 s_data["metrics"][m], s_data["cells"][m] = None, "–"
+            elif iv.seeds >= 2:
+                s_data["metrics"][m], s_data["cells"][m] = interval_json(iv), iv.text()
+            else:
+                s_data["metrics"][m] = {"value": iv.mean, "seeds": 1, "note": NO_INTERVAL}
+                s_data["cells"][m] = fmt(iv.mean) + ("" if len(seeds) == 1 else f" ({NO_INTERVAL})")
         out.append(s_data)
     return out
 
@@ -264,14 +271,14 @@ def ablations(group: list[tuple[Run, dict[str, Any]]]) -> list[dict[str, Any]]:
         for m in ABLATION_METRICS:
             pairs = [(by[(model, s)].get(m), by[(twin, s)].get(m)) for s in seeds]
             diffs = [float(t) - float(b) for b, t in pairs if len(finite([b, t])) == 2]  # both seeds scored
-            if len(diffs) >= 2:
-                iv = t_interval(diffs)
+            iv = seed_interval(diffs)
+            if iv is None:
+                a["metrics"][m], a["cells"][m] = None, "–"
+            elif iv.seeds >= 2:
                 a["metrics"][m] = {**interval_json(iv), "per_seed": diffs, "verdict": verdict(iv, model)}
                 a["cells"][m] = f"{iv.text('{:+.3f}')}: {verdict(iv, model)}"
-            elif diffs:
-                a["metrics"][m] = {"per_seed": diffs, "mean": diffs[0], "seeds": 1, "verdict": NO_INTERVAL}
-                a["cells"][m] = f"{diffs[0]:+.3f} ({NO_INTERVAL})"
             else:
-                a["metrics"][m], a["cells"][m] = None, "–"
+                a["metrics"][m] = {"per_seed": diffs, "mean": iv.mean, "seeds": 1, "verdict": NO_INTERVAL}
+                a["cells"][m] = f"{iv.mean:+.3f} ({NO_INTERVAL})"
         out.append(a)
     return out

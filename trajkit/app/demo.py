@@ -18,6 +18,7 @@ from trajkit.core.ranges import check_range
 from trajkit.eval.benchmark import BenchConfig, parse_horizons, run_bench
 from trajkit.eval.respond import run_respond
 from trajkit.models import pretrained, registry
+from trajkit.models.base import read_model_meta
 from trajkit.robot.fusion import fuse_lidar, load_spec
 from trajkit.robot.track_eval import evaluate, format_markdown
 from trajkit.sim.herd import HerdConfig, simulate_herd
@@ -50,7 +51,7 @@ def respond_model(info: dict[str, object]) -> tuple[str, int, int, str]:
     found = pretrained.shipped()
     if SHIPPED_HERD in found:
         card = pretrained.read_card(found[SHIPPED_HERD])
-        hz = card.get("horizon") or pretrained.load(SHIPPED_HERD).horizon  # the card copies the model's record
+        hz = card.get("horizon") or read_model_meta(found[SHIPPED_HERD])["horizon"]  # (the card copies model.json's)
         conv = {True: ", converged", False: ", not converged"}.get(card.get("converged"), "")
         return (SHIPPED_HERD, int(hz["obs_len"]), int(hz["pred_len"]),
                 f"the shipped herd model {SHIPPED_HERD}: {card.get('steps', '?')} optimiser steps{conv}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 
@@ -87,3 +88,13 @@ def t_interval(values: Sequence[float], level: float = 0.95) -> Interval:
     mean = float(v.mean())
     half = float(stats.t.ppf(0.5 + level / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
     return Interval(mean=mean, lo=mean - half, hi=mean + half, seeds=len(v), scenes=0, level=level)
+
+
+def seed_interval(values: Sequence[object], level: float = 0.95) -> Interval | None:
+    """A per-seed figure over the seeds whose value is a finite number (a missing or NaN one left out): the t
+    interval of 2 or more (`t_interval`), the value alone for one (an Interval with lo = hi = mean, seeds = 1),
+    None for none."""
+    vals = [float(v) for v in values if isinstance(v, Real) and not isinstance(v, bool) and np.isfinite(v)]
+    if len(vals) >= 2:
+        return t_interval(vals, level)
+    return Interval(vals[0], vals[0], vals[0], seeds=1, scenes=0, level=level) if vals else None
