@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 
 import pytest
 from click.testing import CliRunner
@@ -209,3 +210,32 @@ def test_a_run_that_fails_is_recorded_and_the_others_go_on(tmp_path, table):
     assert failed["id"] == "ctrv@short_h8_f0_s0" and "windows" in failed["error"]
     out = CliRunner().invoke(main, ["campaign", "status", str(path)]).output
     assert "| ctrv@short_h8_f0_s0 | 1 | failed |" in out and "1 failed" in out
+
+
+def test_finished_runs_move_to_results_whole_and_a_run_left_unmoved_moves_next_time(tmp_path, table):
+    """With [campaign] results, a finished run leaves `out` for `results` (model, eval, run.json; no checkpoint),
+    which is what status, finished_run and the done rule read; a run finished in `out` but not moved (a runner
+    ended between the two) is moved by the next runner, not trained again."""
+    path = _campaign(tmp_path, table, models='["red", "ctrv"]', extra=f'results = "{tmp_path / "kept"}"')
+    r = CliRunner().invoke(main, ["campaign", "run", str(path), "--max-runs", "1"])
+    assert r.exit_code == 0, r.output
+    camp = cp.load_campaign(path)
+    red = next(x for x in camp.runs if x.model == "red")
+    kept = tmp_path / "kept" / red.id
+    assert (kept / "run.json").is_file() and (kept / "model" / "weights.pt").is_file()
+    assert (kept / "eval" / "evaluation.json").is_file() and not (kept / "model" / CHECKPOINT_FILE).exists()
+    assert not (tmp_path / "state" / red.id).exists()
+    assert cp.run_state(camp, red, None) == "done" and cp.finished_run(camp, "red", "synth", 8, 0)[1] == kept / "model"
+    assert "finished runs in" in cp.status(path) and "1 done" in cp.status(path)
+    shutil.move(kept, tmp_path / "state" / red.id)  # as if the runner ended after run.json, before the move
+    assert cp.run_state(camp, red, None) == "done"
+    r = CliRunner().invoke(main, ["campaign", "run", str(path)])
+    assert r.exit_code == 0 and "red@" not in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output
+    assert (kept / "run.json").is_file() and not (tmp_path / "state" / red.id).exists()
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == sorted(x.id for x in camp.runs)
+
+
+def test_results_cannot_be_the_state_folder(tmp_path, table):
+    path = _campaign(tmp_path, table, extra=f'results = "{tmp_path / "state"}"')
+    r = CliRunner().invoke(main, ["campaign", "status", str(path)])
+    assert r.exit_code == 2 and "give finished runs their own folder" in r.output

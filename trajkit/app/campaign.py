@@ -13,7 +13,9 @@ after at least `min_steps` (1,000) optimiser steps; otherwise a run stops at `ma
 State lives on disk under `out` (relative paths are read from the working directory): RUN/model is the `trajkit
 train` folder, whose checkpoint after every epoch is what a stopped campaign resumes from; RUN/eval the `trajkit
 evaluate` output; RUN/run.json, written last, marks the run done and records its optimiser steps, windows seen,
-wall time, whether it converged and the commit. One runner at a time: `out/campaign.lock` names its process and
+wall time, whether it converged and the commit. With `results` set, a finished run (less its checkpoint) moves
+there whole (`publish`): a folder kept in git, so that finished weights outlive a machine that is not kept, while
+checkpoints in progress stay in `out`, out of git. One runner at a time: `out/campaign.lock` names its process and
 run, so `status` can tell the run in progress from a stopped one.
 """
 
@@ -23,6 +25,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,7 +36,7 @@ from typing import Any
 from trajkit.core import markdown
 from trajkit.core.config import STRICT, parse
 from trajkit.core.errors import TrajkitError
-from trajkit.core.io import ensure_writable_dir, read_json_object, read_toml, write_text_atomic
+from trajkit.core.io import atomic_dir, ensure_writable_dir, read_json_object, read_toml, write_text_atomic
 from trajkit.core.provenance import source_commit
 from trajkit.models import registry
 from trajkit.models.training import CHECKPOINT_FILE, TrainConfig, read_log
@@ -58,6 +61,7 @@ class CampaignConfig:
     plateau: float = 0.01  # converged: the selection metric improved by at most this fraction over the last third
     k: int = 20  # sampled roll-outs of a generative model's paper-protocol ADE/FDE at test
     max_test_windows: int | None = None  # test windows scored (a seeded draw); None: all
+    results: str = ""  # where finished runs move (a folder in git); "": they stay in `out`
 
 
 @dataclass
@@ -108,9 +112,20 @@ class Campaign:
     def out(self) -> Path:
         return Path(self.config.out)
 
+    @property
+    def results(self) -> Path | None:
+        """The folder finished runs move to (CampaignConfig.results), or None: they stay in `out`."""
+        return Path(self.config.results) if self.config.results else None
+
+    def run_dir(self, run: Run) -> Path:
+        """RUN: under `results` once the run finished and moved there, else under `out` (training or stopped)."""
+        if self.results is not None and (self.results / run.id / RUN_FILE).is_file():
+            return self.results / run.id
+        return self.out / run.id
+
     def model_dir(self, run: Run) -> Path:
         """RUN/model: the run's `trajkit train` folder (its checkpoint while training, its weights once done)."""
-        return self.out / run.id / MODEL_DIR
+        return self.run_dir(run) / MODEL_DIR
 
 
 _RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_dir", "resume"}
@@ -126,6 +141,9 @@ def load_campaign(path: str | Path) -> Campaign:
     cfg = parse(CampaignConfig, raw.get("campaign"), str(path), "campaign")
     if cfg.max_epochs < 1 or cfg.min_steps < 0 or not 0 < cfg.plateau < 1 or cfg.k < 0:
         raise TrajkitError(f"{path}: [campaign] needs max_epochs >= 1, min_steps >= 0, 0 < plateau < 1, k >= 0")
+    if cfg.results and Path(cfg.results).resolve() == Path(cfg.out).resolve():
+        raise TrajkitError(f"{path}: [campaign] results = {cfg.results!r} is `out`: give finished runs their own "
+                           "folder, or leave results out")
     grids = raw.get("grid") or []
     if not grids:
         raise TrajkitError(f"{path}: no [[grid]] table: a campaign needs at least one run")
@@ -221,7 +239,7 @@ def _lock_text(run_id: str | None) -> str:
 
 def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
     """done, running, failed (its error in RUN/failed.json), stopped (a checkpoint to resume from) or left."""
-    d = camp.out / run.id
+    d = camp.run_dir(run)
     if (d / RUN_FILE).is_file():
         return "done"
     if lock is not None and lock.get("run") == run.id:
@@ -233,7 +251,7 @@ def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
 
 def run_record(camp: Campaign, run: Run) -> dict[str, Any] | None:
     """The run's RUN/run.json record (written by train_and_score), or None before it is done."""
-    path = camp.out / run.id / RUN_FILE
+    path = camp.run_dir(run) / RUN_FILE
     return read_json_object(path, "the run's record") if path.is_file() else None
 
 
@@ -294,7 +312,8 @@ def status(path: str | Path) -> str:
     left = len(camp.runs) - counts["done"]
     eta = ("unknown (no run has trained yet)" if left and unknown == left else
            f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else ""))
-    head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}): {counts['done']} done, "
+    head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}"
+            + (f", finished runs in {camp.results}" if camp.results else "") + f"): {counts['done']} done, "
             f"{counts['running']} running, {counts['stopped'] + counts['left'] + counts['failed']} left "
             f"({counts['stopped']} resumable, {counts['failed']} failed: RUN/{FAILED_FILE}); estimated time left "
             f"{eta}\n\n")
@@ -311,6 +330,8 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
     out = ensure_writable_dir(camp.out)
     _take_lock(out)
     try:
+        for r in camp.runs:  # a run finished but not yet moved (a runner ended between the two): move it now
+            publish(camp, r)
         todo = [r for r in camp.runs if run_state(camp, r, None) != "done" and (only is None or only in r.id)]
         if max_runs is not None:
             todo = todo[:max_runs]
@@ -375,7 +396,19 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
            "rule": {"max_epochs": c.max_epochs, "min_steps": c.min_steps, "plateau": c.plateau},
            "test": overall, "commit": source_commit(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     write_text_atomic(d / RUN_FILE, json.dumps(rec, indent=2) + "\n")
+    publish(camp, run)
     return rec
+
+
+def publish(camp: Campaign, run: Run) -> None:
+    """Move a finished run (RUN/run.json written) from `out` to `results` whole (its folder appears complete or not
+    at all; a checkpoint is not carried), then remove it from `out`. Nothing to do without `results`."""
+    src = camp.out / run.id
+    if camp.results is None or not (src / RUN_FILE).is_file():
+        return
+    with atomic_dir(camp.results / run.id) as stage:
+        shutil.copytree(src, stage, ignore=shutil.ignore_patterns(CHECKPOINT_FILE, FAILED_FILE))
+    shutil.rmtree(src)
 
 
 def finished_run(camp: Campaign, model: str, dataset: str, horizon: int, seed: int, fold: int = 0

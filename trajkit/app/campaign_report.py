@@ -74,7 +74,7 @@ def check_out(camp: Campaign, out: Path) -> None:
     """Refuse an --out that the report's replace-whole would destroy: the campaign's state or file (or a folder
     above them), a file, or a folder with files that is not a previous report."""
     o = out.resolve()
-    for keep in (camp.out.resolve(), camp.path.resolve()):
+    for keep in (camp.out.resolve(), camp.path.resolve(), *([camp.results.resolve()] if camp.results else [])):
         if o == keep or o in keep.parents:
             raise TrajkitError(f"--out {out}: the report replaces its folder whole, and {keep} (the campaign's "
                                "state or file) is in it; give another folder")
@@ -118,7 +118,9 @@ def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, di
     counts = Counter(states.values())
     left = left_line(camp, counts)
     md = [f"# Campaign {camp.config.name}: results\n",
-          f"Campaign file {camp.path}, state in {camp.out}: {len(finished)} of {len(camp.runs)} runs finished"
+          f"Campaign file {camp.path}, state in {camp.out}"
+          + (f", finished runs in {camp.results}" if camp.results else "")
+          + f": {len(finished)} of {len(camp.runs)} runs finished"
           + ("" if finished else f" ({NONE_FINISHED})") + f". {left}\n",
           f"Test split, metres: ADE/FDE the paper protocol (a generative model's mean over k = {camp.config.k} "
           "sampled roll-outs, a deterministic model's one prediction), fb the roll-out that feeds back the means, "
@@ -126,6 +128,7 @@ def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, di
           "(mean-feedback roll-out; Col-I / Col-II Trajnet++, robot: its actual future). Seed summaries and the "
           "robot ablation: mean over seeds with a 95 % Student t interval over the per-seed test values.\n"]
     data: dict[str, Any] = {"campaign": camp.config.name, "file": str(camp.path), "state": str(camp.out),
+                            "results": str(camp.results) if camp.results else None,
                             "runs": len(camp.runs), "finished": len(finished),
                             "states": dict(sorted(counts.items())),
                             "not_finished": left, "k": camp.config.k, "datasets": []}

@@ -164,7 +164,7 @@ def best_seeds(campaign_file: str | Path) -> dict[str, Path]:
         rec = run_record(camp, run)
         if rec is None or rec.get("converged") is None or rec.get("best_select_value") is None:
             continue
-        key = (float(rec["best_select_value"]), int(rec["seed"]), camp.out / run.id)
+        key = (float(rec["best_select_value"]), int(rec["seed"]), camp.run_dir(run))
         name = default_name(rec)
         if name not in best or key[:2] < best[name][:2]:
             best[name] = key

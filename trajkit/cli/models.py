@@ -230,7 +230,7 @@ def models_cmd(list_pretrained: bool) -> None:
 @click.option("--replace", is_flag=True, help="Replace a pretrained model already shipped under --name.")
 def package_pretrained_cmd(run_dir: str, name: str | None, half: bool, max_windows: int | None, root: str | None,
                            replace: bool) -> None:
-    """Package a finished campaign run (out/campaign/zoo/RUN: model/, eval/evaluation.json, run.json) as pretrained
+    """Package a finished campaign run (bench/campaigns/zoo/RUN: model/, eval/evaluation.json, run.json) as pretrained
     weights loadable by name, with card.json and card.md (at most 30 MB of pretrained models in all)."""
     from trajkit.app.pretrained_pack import package_run
 
