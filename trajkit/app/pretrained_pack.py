@@ -22,16 +22,16 @@ import torch
 from trajkit.core.errors import TrajkitError
 from trajkit.core.io import atomic_dir, atomic_path, read_json_object, write_text_atomic
 from trajkit.core.markdown import table as md_table
-from trajkit.eval.evaluation import evaluate_model
+from trajkit.eval.evaluation import METRICS, evaluate_model
 from trajkit.models import pretrained, registry
 from trajkit.models.base import MODEL_FILE, WEIGHTS_FILE, read_model_meta
 from trajkit.models.training import load_tensors
 
 HALF_LIMIT_M = 0.001
 """Half precision is allowed where it changes the test ADE and FDE by less than this (metres; issue 24)."""
-TEST_KEYS = ("ade", "fde", "ade_mean_fb", "fde_mean_fb", "min_ade", "min_fde", "nll", "col_i", "col_ii", "col_robot",
-             "agents")
-"""The test figures a card carries (the run's evaluation.json overall row: trajkit.eval.evaluation.METRICS)."""
+TEST_KEYS = (*METRICS, "agents")
+"""The test figures a card carries: the run's evaluation.json overall row (every metric of
+trajkit.eval.evaluation.METRICS) and its target count."""
 
 
 def default_name(run: dict[str, Any]) -> str:
