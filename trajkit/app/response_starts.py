@@ -106,7 +106,7 @@ def history_batch(animals: np.ndarray, robot: np.ndarray, obs_len: int, pred_len
     [A, obs_len, 2] present at the steps they were within SENSE_RADIUS_M of the robot, type cow, targets by the
     table's rule; the robot's history [obs_len, 2] and its future [pred_len, 2] (held at its last position where
     not given)."""
-    near = np.hypot(*(animals - robot[None]).transpose(2, 0, 1)) <= SENSE_RADIUS_M
+    near = sensed(animals, robot)
     pos = np.zeros((1, len(animals), obs_len + pred_len, 2))
     mask = np.zeros((1, len(animals), obs_len + pred_len), bool)
     pos[0, :, :obs_len] = animals * near[..., None]
@@ -117,10 +117,16 @@ def history_batch(animals: np.ndarray, robot: np.ndarray, obs_len: int, pred_len
                       obs_len, pred_len)
 
 
+def sensed(animals: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """[N, T] whether each animal [N, T, 2] is within SENSE_RADIUS_M of the robot [T, 2] at each step: the rule by
+    which the truth tables' windows observe an animal."""
+    return np.hypot(*(animals - robot[None]).transpose(2, 0, 1)) <= SENSE_RADIUS_M
+
+
 def observed_agents(animals: np.ndarray, robot: np.ndarray) -> np.ndarray:
     """Indices of the animals [N, obs_len, 2] within SENSE_RADIUS_M of the robot [obs_len, 2] at any observed step:
     the agents a window of the truth table holds."""
-    return np.flatnonzero((np.hypot(*(animals - robot[None]).transpose(2, 0, 1)) <= SENSE_RADIUS_M).any(axis=1))
+    return np.flatnonzero(sensed(animals, robot).any(axis=1))
 
 
 def start_batch(start: Start, agents: np.ndarray, obs_len: int, pred_len: int) -> Batch:
