@@ -152,19 +152,21 @@ def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], s
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Path
-                   ) -> tuple[TrajectoryModel, dict[str, Any]]:
+def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Path,
+                   shipped: dict[str, TrajectoryModel] | None = None) -> tuple[TrajectoryModel, dict[str, Any]]:
     """The trained model of `name` for this fold: from the cache when its key matches, else trained and cached; a
-    pretrained name (`model@tag`) is loaded as shipped."""
+    pretrained name (`model@tag`) is loaded as shipped, once per bench (`shipped` keeps it for the next folds)."""
     splits = fold.splits
     if "@" in name:
+        shipped = {} if shipped is None else shipped
         t0 = time.perf_counter()
-        model = pretrained.load(name)
-        if hasattr(model, "to"):
-            model.to(cfg.device)
-        return model, {"model": name, "horizon": splits.test.spec.pred_len, "obs": splits.test.spec.obs_len,
-                       "held_out": fold.name, "pretrained": True, "cached": True, "fit_s": 0.0,
-                       "load_s": round(time.perf_counter() - t0, 3)}
+        if name not in shipped:
+            shipped[name] = pretrained.load(name)
+            if hasattr(shipped[name], "to"):
+                shipped[name].to(cfg.device)
+        return shipped[name], {"model": name, "horizon": splits.test.spec.pred_len, "obs": splits.test.spec.obs_len,
+                               "held_out": fold.name, "pretrained": True, "cached": True, "fit_s": 0.0,
+                               "load_s": round(time.perf_counter() - t0, 3)}
     sections = registry.load_config(name)
     tcfg = train_config_for(name, sections, quick=cfg.quick, seed=cfg.seed, device=cfg.device, epochs=cfg.epochs,
                             max_train_windows=cfg.max_train_windows, max_val_windows=cfg.max_val_windows,
@@ -241,6 +243,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
     timings: list[dict[str, Any]] = []
     data_hash, hz, folds_used = "", None, {}
     own = pretrained_horizons(cfg)
+    shipped: dict[str, TrajectoryModel] = {}  # pretrained models, loaded once
     for h in cfg.horizons:
         spec = cfg.window_spec(h)
         ws = load_windows(cfg.data, spec)
@@ -258,7 +261,7 @@ def run_bench(cfg: BenchConfig) -> dict[str, Any]:
             for name in cfg.models:
                 if name in own and own[name] != (spec.obs_len, spec.pred_len):
                     continue  # a pretrained model is scored at its own horizon only
-                model, info = _train_or_load(name, fold, cfg, cache)
+                model, info = _train_or_load(name, fold, cfg, cache, shipped)
                 t0 = time.perf_counter()
                 recs = evaluate_model(model, test, k=cfg.k, seed=cfg.seed, robot_future=cfg.robot_future,
                                       robot_radius=cfg.robot_radius)
