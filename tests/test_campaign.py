@@ -9,12 +9,14 @@ import os
 import shutil
 
 import pytest
+import torch
 from click.testing import CliRunner
 from helpers_tables import synthetic_table
 
 from trajkit.app import campaign as cp
 from trajkit.app import train_named
 from trajkit.cli import main
+from trajkit.core.errors import TrajkitError
 from trajkit.models.training import CHECKPOINT_FILE, TrainConfig, converged, read_log
 from trajkit.table.schema import write_table
 
@@ -239,3 +241,26 @@ def test_results_cannot_be_the_state_folder(tmp_path, table):
     path = _campaign(tmp_path, table, extra=f'results = "{tmp_path / "state"}"')
     r = CliRunner().invoke(main, ["campaign", "status", str(path)])
     assert r.exit_code == 2 and "give finished runs their own folder" in r.output
+
+
+def test_the_runner_says_how_runs_use_the_machine_and_records_it(tmp_path, table):
+    """`campaign run --workers 1` replaces the grids' workers (a resource, not a result) and run.json records the
+    device and workers used; a device this machine lacks, or workers with a GPU, is one line and exit 2."""
+    path = _campaign(tmp_path, table, models='["red"]', grid_extra="")
+    path.write_text(path.read_text().replace("train = { ", "train = { workers = 2, "))
+    r = CliRunner().invoke(main, ["campaign", "run", str(path), "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    rec = json.loads((tmp_path / "state" / "red@synth_h8_f0_s0" / "run.json").read_text())
+    assert rec["resources"] == {"device": "cpu", "workers": 1} and rec["train_overrides"]["workers"] == 2
+    assert cp.resources_for("cpu") == {"device": "cpu"}
+    if not torch.cuda.is_available():
+        r = CliRunner().invoke(main, ["campaign", "run", str(path), "--device", "cuda"])
+        assert r.exit_code == 2 and "--device" in r.output and "Traceback" not in r.output
+
+
+def test_a_gpu_runner_trains_each_run_in_one_process(monkeypatch):
+    monkeypatch.setattr("trajkit.models.device.check_device", lambda d: d)  # as on a machine with a GPU
+    assert cp.resources_for("cuda") == {"device": "cuda", "workers": 1}
+    assert cp.resources_for("cuda:0", 1) == {"device": "cuda:0", "workers": 1}
+    with pytest.raises(TrajkitError, match="one process"):
+        cp.resources_for("cuda", 2)

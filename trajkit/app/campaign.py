@@ -323,9 +323,13 @@ def status(path: str | Path) -> str:
 # --- running -----------------------------------------------------------------------------------------------------
 
 
-def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None = None) -> str:
+def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None = None, device: str = "cpu",
+                 workers: int | None = None) -> str:
     """`trajkit campaign run`: train and score every run not yet done, in order (at most `max_runs`; with `only`,
-    the runs whose id contains it), resuming a stopped one from its checkpoint. Returns a summary."""
+    the runs whose id contains it), resuming a stopped one from its checkpoint. `device` and `workers` say how this
+    runner uses its machine (RESOURCE_TRAIN: not what a run learns); on a GPU a run trains in one process. Returns
+    a summary."""
+    resources = resources_for(device, workers)
     camp = load_campaign(path)
     out = ensure_writable_dir(camp.out)
     _take_lock(out)
@@ -342,7 +346,7 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
                 continue
             write_text_atomic(out / LOCK_FILE, _lock_text(run.id))
             try:
-                rec = train_and_score(camp, run)
+                rec = train_and_score(camp, run, resources)
             except TrajkitError as e:  # this run cannot train or score (e.g. no windows at its horizon): say so
                 write_text_atomic(out / run.id / FAILED_FILE, json.dumps({"id": run.id, "error": str(e)}) + "\n")
                 lines.append(f"{run.id}: failed: {e}")
@@ -357,23 +361,38 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
     return "\n".join(lines or ["nothing left to run"]) + "\n"
 
 
-def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
+def resources_for(device: str = "cpu", workers: int | None = None) -> dict[str, Any]:
+    """The runner's overrides of how a run uses the machine: the device, and the workers in place of the grids'
+    (one process on a GPU: data-parallel workers are CPU processes)."""
+    from trajkit.models.device import check_device, parse_device
+
+    check_device(device)
+    gpu = parse_device(device).type != "cpu"
+    if gpu and workers not in (None, 1):
+        raise TrajkitError(f"--workers {workers} with --device {device}: a GPU run trains in one process")
+    return {"device": device, **({"workers": 1} if gpu else {} if workers is None else {"workers": workers})}
+
+
+def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train `run` (resuming its checkpoint) under the campaign's convergence rule, score it on the test split, and
-    write RUN/run.json last. Returns the record."""
+    write RUN/run.json last; `resources` (resources_for) say how it uses the machine. Returns the record."""
     from trajkit.app import evaluate_named, train_named
 
+    res = resources or resources_for()
+    device = res["device"]
+    train = {**dict(run.train), **{k: v for k, v in res.items() if k != "device"}}
     c, d = camp.config, camp.out / run.id
     spec = spec_for_horizon(run.horizon)
     model_dir = camp.model_dir(run)
     t0 = time.perf_counter()
     if not (model_dir / "model.json").is_file() or (model_dir / CHECKPOINT_FILE).is_file():
-        train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed,
+        train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed, device=device,
                     resume=(model_dir / CHECKPOINT_FILE).is_file(), epochs=c.max_epochs, patience=0,
-                    plateau=c.plateau, min_steps=c.min_steps, **dict(run.train))
+                    plateau=c.plateau, min_steps=c.min_steps, **train)
         (model_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # finished: the weights are in the model folder
     fit_s = time.perf_counter() - t0
     t1 = time.perf_counter()
-    evaluate_named(model_dir, run.data, split="test", k=c.k, max_windows=c.max_test_windows, seed=0,
+    evaluate_named(model_dir, run.data, split="test", k=c.k, max_windows=c.max_test_windows, seed=0, device=device,
                    out=d / "eval")
     eval_s = time.perf_counter() - t1
     hist = _log(camp, run)
@@ -386,7 +405,8 @@ def train_and_score(camp: Campaign, run: Run) -> dict[str, Any]:
     best = kept[-1] if kept else {}  # the epoch whose weights were kept
     rec = {"id": run.id, "tier": run.tier, "model": run.model, "dataset": run.dataset, "data": run.data,
            "horizon": run.horizon, "obs": spec.obs_len, "fold": run.fold, "seed": run.seed,
-           "train_overrides": dict(run.train), "epochs": len(hist),
+           "train_overrides": dict(run.train), "resources": {"device": device, "workers": train.get("workers", 1)},
+           "epochs": len(hist),
            "steps": steps, "windows_seen": windows,
            "wall_s": round(_wall(hist) if learned else fit_s, 1), "eval_s": round(eval_s, 1),
            "converged": conv,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import click
 
-from trajkit.cli.base import main, ranged
+from trajkit.cli.base import DEVICE, main, ranged
 
 
 @main.group()
@@ -17,11 +17,17 @@ def campaign() -> None:
 @click.argument("campaign_file", type=click.Path(path_type=str))
 @click.option("--max-runs", type=ranged("max_runs"), default=None, help="Stop after this many runs.")
 @click.option("--only", default=None, help="Only the runs whose id (model@dataset_hH_fF_sS) contains this.")
-def campaign_run(campaign_file: str, max_runs: int | None, only: str | None) -> None:
+@click.option("--device", type=DEVICE, default="cpu", show_default=True,
+              help="Train on this device (cpu, cuda or cuda:N); a GPU run trains in one process (workers = 1).")
+@click.option("--workers", type=ranged("workers"), default=None,
+              help="CPU processes per run, in place of the grids' train.workers (how a run uses the machine, not "
+                   "what it learns).")
+def campaign_run(campaign_file: str, max_runs: int | None, only: str | None, device: str,
+                 workers: int | None) -> None:
     """Train and score every run not yet done, in order, resuming a stopped run from its last checkpoint."""
     from trajkit.app.campaign import run_campaign
 
-    click.echo(run_campaign(campaign_file, max_runs=max_runs, only=only), nl=False)
+    click.echo(run_campaign(campaign_file, max_runs=max_runs, only=only, device=device, workers=workers), nl=False)
 
 
 @campaign.command("status")
