@@ -2,9 +2,9 @@
 # gpu_check: does `--device cuda` work, and how fast is it? (issue 12, "The GPU path, ready")
 #
 # Run from anywhere on a machine with an NVIDIA GPU and torch built with CUDA; it downloads nothing and needs no
-# data (it generates a small deterministic table). It uses the repo's .venv/bin/python when present, else python3
-# (the first whose torch sees a CUDA device; GPU_CHECK_PYTHON=... picks one), and puts the repo root first on
-# PYTHONPATH so that the checked-out trajkit is the one tested.
+# data (it generates a small deterministic table). The interpreter and packages: bench/gpu_env.sh (the first
+# python whose torch sees a CUDA device, GPU_PYTHON=... picks one; carried wheels for what the image lacks), with
+# the repo root first on PYTHONPATH so that the checked-out trajkit is the one tested.
 #
 #   bench/gpu_check.sh                        # the full check: a few minutes on an H100 (budget: --budget-s 360)
 #   bench/gpu_check.sh --device cpu --windows 64 --val-windows 32 --epochs 1   # dry run of the logic, no GPU
@@ -18,27 +18,7 @@
 # Exit status: 0 all checks passed, 1 a check failed, 3 no CUDA device (the script is ready but was not run),
 # 4 the time budget ran out, 124 the hard timeout (GPU_CHECK_TIMEOUT seconds, default 600) killed it.
 set -u
-cd "$(dirname "$0")/.." || exit 2
-ROOT=$PWD
-export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
-export PYTHONUNBUFFERED=1
-
-# the interpreter: $GPU_CHECK_PYTHON, else the first of .venv/bin/python and python3 whose torch sees a CUDA device
-# (a venv made here holds the CPU wheel, while the GPU machine's python3 may hold the CUDA one), else the first found
-CANDIDATES=()
-for py in "${GPU_CHECK_PYTHON:-}" "$ROOT/.venv/bin/python" "$(command -v python3 || true)"; do
-  [ -n "$py" ] && [ -x "$py" ] && CANDIDATES+=("$py")
-done
-[ "${#CANDIDATES[@]}" -gt 0 ] || { echo "gpu_check: no python found (.venv/bin/python, python3)" >&2; exit 2; }
-PY=${CANDIDATES[0]}
-if [ -z "${GPU_CHECK_PYTHON:-}" ] && [[ " $* " != *" --device cpu "* && " $* " != *" --device=cpu "* ]]; then
-  for py in "${CANDIDATES[@]}"; do
-    if "$py" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)" 2>/dev/null; then
-      PY=$py
-      break
-    fi
-  done
-fi
+. "$(dirname "$0")/gpu_env.sh" "$@"  # ROOT, PY, PYTHONPATH, carried wheels
 
 # where the figures go: --out DIR wins, then $OUT, then out/gpu_check (the same rule as gpu_check.py)
 DEST=${OUT:-$ROOT/out/gpu_check}

@@ -74,7 +74,8 @@ def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, w
     if out.exists():
         shutil.rmtree(out)
     threads = a.threads if tree == REPO or a.threads_old is None else a.threads_old
-    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(threads),
+    keep = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != REPO]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), *keep]), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TQDM_DISABLE": "1"}
     # the zoo config of the tree's own commit: an editable install maps trajkit.zoo to this checkout's zoo/
     cmd = [sys.executable, "-m", "trajkit", "train", "--model", model, "--data", str(Path(data).resolve()),

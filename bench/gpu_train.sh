@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# gpu_train: issue 23's training on a GPU machine, and a slice of issue 24's campaign, within one 9-minute device
+# call; weights, curves and logs under $OUT so they come back (bench/gpu_train.py says what each part does).
+#
+# Prepare here (2-core machine): the tables and the wheels the GPU image lacks, then one device call:
+#   make citr-parquet dut-parquet gpu-wheels
+#   device run, carry [".whl", "out/citr", "out/dut", "out/campaign/zoo"], timeout_s 590:
+#     bench/gpu_train.sh                       # budget 480 s: the speed part (30 %), then the campaign slice
+#   back here: tar xzf <files_at>/campaign_slice.tar.gz   # finished runs into bench/campaigns/zoo/, the run in
+#                                                           # progress (its checkpoint) into out/campaign/zoo/
+# Dry run of the logic without a GPU (seconds):
+#   bench/gpu_train.sh --device cpu --windows 32 --epochs 1 --dut '' --only citr_h12 --budget-s 60 --out out/gpu_dry
+# Every option: bench/gpu_train.sh --help. Exit status: the script's, or 124 when the hard timeout (GPU_TRAIN_TIMEOUT
+# seconds, default 560) killed it.
+set -u
+. "$(dirname "$0")/gpu_env.sh" "$@"  # ROOT, PY, PYTHONPATH, carried wheels
+
+DEST=${OUT:-$ROOT/out/gpu_train}
+prev=""
+for arg in "$@"; do
+  case "$arg" in --out=*) DEST=${arg#--out=} ;; esac
+  [ "$prev" = "--out" ] && DEST=$arg
+  prev=$arg
+done
+mkdir -p "$DEST" || exit 2
+echo "gpu_train: $PY, output in $DEST" | tee "$DEST/gpu_train.log"
+timeout --signal=INT --kill-after=20 "${GPU_TRAIN_TIMEOUT:-560}" "$PY" "$ROOT/bench/gpu_train.py" "$@" 2>&1 \
+  | tee -a "$DEST/gpu_train.log"
+rc=${PIPESTATUS[0]}
+[ "$rc" -eq 124 ] && echo "gpu_train: killed after ${GPU_TRAIN_TIMEOUT:-560} s (GPU_TRAIN_TIMEOUT)" \
+  | tee -a "$DEST/gpu_train.log"
+exit "$rc"
