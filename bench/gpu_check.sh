@@ -19,21 +19,4 @@
 # 4 the time budget ran out, 124 the hard timeout (GPU_CHECK_TIMEOUT seconds, default 600) killed it.
 set -u
 . "$(dirname "$0")/gpu_env.sh" "$@"  # ROOT, PY, PYTHONPATH, carried wheels
-
-# where the figures go: --out DIR wins, then $OUT, then out/gpu_check (the same rule as gpu_check.py)
-DEST=${OUT:-$ROOT/out/gpu_check}
-prev=""
-for arg in "$@"; do
-  case "$arg" in --out=*) DEST=${arg#--out=} ;; esac
-  [ "$prev" = "--out" ] && DEST=$arg
-  prev=$arg
-done
-mkdir -p "$DEST" || exit 2
-
-echo "gpu_check: $PY, output in $DEST" | tee "$DEST/gpu_check.log"
-timeout --signal=INT --kill-after=30 "${GPU_CHECK_TIMEOUT:-600}" "$PY" "$ROOT/bench/gpu_check.py" "$@" 2>&1 \
-  | tee -a "$DEST/gpu_check.log"
-rc=${PIPESTATUS[0]}
-[ "$rc" -eq 124 ] && echo "gpu_check: killed after ${GPU_CHECK_TIMEOUT:-600} s (GPU_CHECK_TIMEOUT)" \
-  | tee -a "$DEST/gpu_check.log"
-exit "$rc"
+gpu_run gpu_check "${GPU_CHECK_TIMEOUT:-600}" "$@"

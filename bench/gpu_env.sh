@@ -40,3 +40,23 @@ if ! "$PY" -c "import pydantic" 2>/dev/null; then
     exit 2
   fi
 fi
+
+# gpu_run NAME LIMIT ARGS...: bench/NAME.py with ARGS under a hard timeout of LIMIT seconds (SIGINT, then a kill
+# 30 s later), everything printed also in DEST/NAME.log, DEST being --out DIR, else $OUT, else out/NAME (the rule of
+# the Python scripts); returns the script's exit status, 124 when the timeout killed it.
+gpu_run() {
+  local name=$1 limit=$2 prev="" dest rc
+  shift 2
+  dest=${OUT:-$ROOT/out/$name}
+  for arg in "$@"; do
+    case "$arg" in --out=*) dest=${arg#--out=} ;; esac
+    [ "$prev" = "--out" ] && dest=$arg
+    prev=$arg
+  done
+  mkdir -p "$dest" || return 2
+  echo "$name: $PY, output in $dest" | tee "$dest/$name.log"
+  timeout --signal=INT --kill-after=30 "$limit" "$PY" "$ROOT/bench/$name.py" "$@" 2>&1 | tee -a "$dest/$name.log"
+  rc=${PIPESTATUS[0]}
+  [ "$rc" -eq 124 ] && echo "$name: killed after $limit s" | tee -a "$dest/$name.log"
+  return "$rc"
+}

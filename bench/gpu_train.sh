@@ -14,19 +14,4 @@
 # seconds, default 560) killed it.
 set -u
 . "$(dirname "$0")/gpu_env.sh" "$@"  # ROOT, PY, PYTHONPATH, carried wheels
-
-DEST=${OUT:-$ROOT/out/gpu_train}
-prev=""
-for arg in "$@"; do
-  case "$arg" in --out=*) DEST=${arg#--out=} ;; esac
-  [ "$prev" = "--out" ] && DEST=$arg
-  prev=$arg
-done
-mkdir -p "$DEST" || exit 2
-echo "gpu_train: $PY, output in $DEST" | tee "$DEST/gpu_train.log"
-timeout --signal=INT --kill-after=20 "${GPU_TRAIN_TIMEOUT:-560}" "$PY" "$ROOT/bench/gpu_train.py" "$@" 2>&1 \
-  | tee -a "$DEST/gpu_train.log"
-rc=${PIPESTATUS[0]}
-[ "$rc" -eq 124 ] && echo "gpu_train: killed after ${GPU_TRAIN_TIMEOUT:-560} s (GPU_TRAIN_TIMEOUT)" \
-  | tee -a "$DEST/gpu_train.log"
-exit "$rc"
+gpu_run gpu_train "${GPU_TRAIN_TIMEOUT:-560}" "$@"
