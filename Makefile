@@ -99,7 +99,7 @@ campaign: setup
 # --- a GPU machine (bench/gpu_check.sh, bench/gpu_train.sh): its image lacks pydantic; these wheels (Python 3.12,
 # this venv's versions) travel in the device call's carry as .whl, with the tables the scripts read ---
 .PHONY: gpu-wheels
-GPU_WHEELS := pydantic pydantic_core annotated_types typing_inspection
+GPU_WHEELS := pydantic pydantic_core annotated_types typing_inspection typing_extensions
 gpu-wheels: setup
 	rm -rf .whl && $(BIN)/python -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
 	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 \

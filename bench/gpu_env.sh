@@ -7,7 +7,7 @@
 # found. With --device cpu among the arguments (a dry run), the first found.
 #
 # Packages: the GPU machine's image has torch, numpy, pandas, pyarrow, click, tqdm, scipy and matplotlib but not
-# pydantic (trajkit.core.config). `make gpu-wheels` downloads pydantic and its three dependencies as wheels into
+# pydantic (trajkit.core.config). `make gpu-wheels` downloads pydantic and its dependencies as wheels into
 # .whl/ (ignored by git; name it in the device call's carry); where PY lacks pydantic, they are installed here into
 # /tmp/trajkit_site, offline, and put on PYTHONPATH.
 cd "$(dirname "${BASH_SOURCE[0]}")/.." || exit 2
@@ -35,6 +35,8 @@ if ! "$PY" -c "import pydantic" 2>/dev/null; then
     "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/trajkit_site \
       "$ROOT"/.whl/*.whl || { echo "gpu: could not install the wheels in .whl/" >&2; exit 2; }
     export PYTHONPATH="$PYTHONPATH:/tmp/trajkit_site"
+    "$PY" -c "import pydantic" 2>/dev/null \
+      || { echo "gpu: pydantic still does not import after installing .whl/ (versions? make gpu-wheels)" >&2; exit 2; }
   else
     echo "gpu: $PY lacks pydantic and there is no .whl/ (make gpu-wheels here, then carry .whl)" >&2
     exit 2

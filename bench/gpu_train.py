@@ -13,9 +13,10 @@ Two parts, under one time budget (--budget-s, default 480 s: a 9-minute call les
    1's models and logs, under out/gpu_train_speed, less their checkpoints), its status in
    OUT/campaign_status.md, and every run's learning curve in OUT/curves_gpu_train.png.
 
-Written to --out (default $OUT, else out/gpu_train): gpu_train.json, gpu_train.md, campaign_status.md,
-campaign_slice.tar.gz, curves_gpu_train.png (and gpu_train.log from the shell script): at most 8 files, as a device
-call brings back.
+Written to --out (default $OUT, else out/gpu_train): gpu_train.json, gpu_train.md, campaign_run.log (the runner's
+output, streamed), campaign_status.md, campaign_slice.tar.gz, curves_gpu_train.png (and gpu_train.log from the shell
+script): 7 files, within the 8 a device call brings back. Stop a local campaign runner before unpacking the tarball
+here (`campaign run` skips a run finished meanwhile, and a finished copy in `results` is never replaced).
 """
 
 from __future__ import annotations
@@ -57,23 +58,31 @@ def reference_rates(path: str) -> dict[tuple[str, str], dict[str, Any]]:
     return {(r["dataset"], r["model"]): r for r in json.loads(Path(path).read_text())["results"]}
 
 
-def speed(a: argparse.Namespace, out: Path, deadline: float) -> list[dict[str, Any]]:
-    """Part 1: each model's training on the device, until the share of the budget it may use is spent."""
+def speed(a: argparse.Namespace, deadline: float) -> list[dict[str, Any]]:
+    """Part 1: each model's training on the device; a job not finished by `deadline` (the part's share of the
+    budget) is stopped, one that fails is a line, and the next goes on."""
     ref = reference_rates(a.reference)
     models = [m for m in a.models.split(",") if m]
     jobs = [(ds, m, p, a.windows, a.epochs) for ds, p in named_tables(a.data) for m in models]
     if a.dut:
         jobs.append(("dut", "rrnn_vel", a.dut, a.dut_windows, 1))
+    a.extra = f"--device {a.device}"
     results = []
     for ds, model, path, windows, epochs in jobs:
-        if time.monotonic() > deadline:
-            print(f"{model} ({ds}): skipped, the speed part's share of the budget is spent", flush=True)
+        left = deadline - time.monotonic()
+        why = ("the speed part's share of the budget is spent" if left <= 0 else
+               f"no table at {path} (carry it)" if not Path(path).exists() else "")
+        if not why:
+            try:
+                run = train(REPO, model, path, a, SPEED_DIR / f"{ds}_{model}", windows, epochs, timeout=left)
+            except subprocess.TimeoutExpired:
+                why = f"stopped after {left:.0f} s, the speed part's share of the budget"
+            except SystemExit as e:  # train_speed.train: the command and its stderr
+                why = f"failed: {str(e)[-600:]}"
+        if why:
+            print(f"{model} ({ds}): {why}", flush=True)
+            results.append({"dataset": ds, "model": model, "line": f"{model} ({ds}): {why}"})
             continue
-        if not Path(path).exists():
-            print(f"{model} ({ds}): skipped, no table at {path} (carry it)", flush=True)
-            continue
-        a.extra = f"--device {a.device}"
-        run = train(REPO, model, path, a, SPEED_DIR / f"{ds}_{model}", windows, epochs)
         log = run["log"]
         row = {"dataset": ds, "model": model, "device": a.device, "windows": windows, "epochs": len(log),
                "windows_per_s": rate(log), "best_val_loss": min(h["val_loss"] for h in log), "wall_s": run["wall_s"]}
@@ -89,59 +98,83 @@ def speed(a: argparse.Namespace, out: Path, deadline: float) -> list[dict[str, A
     return results
 
 
-def campaign_slice(a: argparse.Namespace, out: Path, deadline: float) -> dict[str, Any]:
-    """Part 2: the campaign's runs matching --only on the device until the deadline, then its status and state."""
+def run_slice(a: argparse.Namespace, out: Path, deadline: float) -> dict[str, Any]:
+    """Part 2: `trajkit campaign run` of the runs matching --only on the device until `deadline`, then SIGINT (the
+    runner removes its lock; the run in progress keeps its last epoch's checkpoint). Its output streams to
+    OUT/campaign_run.log, so a call killed meanwhile still brings it back."""
     cmd = [sys.executable, "-m", "trajkit", "campaign", "run", a.campaign, "--device", a.device]
     cmd += ["--only", a.only] if a.only else []
     left = deadline - time.monotonic()
     print(f"campaign slice: {' '.join(cmd)} for {left:.0f} s", flush=True)
-    t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=str(REPO), env={**os.environ, "TQDM_DISABLE": "1"}, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        text, _ = proc.communicate(timeout=max(left, 1))
+    t0, log = time.monotonic(), out / "campaign_run.log"
+    with log.open("w") as f:
+        proc = subprocess.Popen(cmd, cwd=str(REPO), env={**os.environ, "TQDM_DISABLE": "1"}, stdout=f,
+                                stderr=subprocess.STDOUT, text=True)
         stopped = False
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)  # the runner removes its lock; the last epoch's checkpoint stays
         try:
-            text, _ = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            text, _ = proc.communicate()
-        stopped = True
+            proc.wait(timeout=max(left, 1))
+        except (subprocess.TimeoutExpired, KeyboardInterrupt):
+            stopped = True
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    text = log.read_text()
     print(text[-3000:], flush=True)
+    return {"command": cmd, "seconds": round(time.monotonic() - t0, 1), "stopped_at_deadline": stopped,
+            "rc": proc.returncode, "output_tail": text[-3000:]}
+
+
+def slice_runs(a: argparse.Namespace) -> tuple[Any, list[Any]]:
+    """The campaign and its runs matching --only (the slice)."""
+    from trajkit.app.campaign import load_campaign
+
+    camp = load_campaign(a.campaign)
+    return camp, [r for r in camp.runs if not a.only or a.only in r.id]
+
+
+def bring_back(a: argparse.Namespace, out: Path) -> dict[str, Any]:
+    """The slice's status (OUT/campaign_status.md), and its runs' folders, in `out` and in `results`, with part
+    1's models and logs (less their checkpoints), in OUT/campaign_slice.tar.gz: names relative to the repo root,
+    where `tar xzf` puts them back (a folder outside the repo: its own last two names)."""
+    from trajkit.models.training import CHECKPOINT_FILE
+
     status = subprocess.run([sys.executable, "-m", "trajkit", "campaign", "status", a.campaign], cwd=str(REPO),
                             capture_output=True, text=True).stdout
     (out / "campaign_status.md").write_text(status)
-    from trajkit.app.campaign import load_campaign
-    from trajkit.models.training import CHECKPOINT_FILE
-
-    camp = load_campaign(REPO / a.campaign if not Path(a.campaign).is_absolute() else a.campaign)
+    camp, runs = slice_runs(a)
     with tarfile.open(out / "campaign_slice.tar.gz", "w:gz") as tar:
-        if SPEED_DIR.is_dir():  # the speed part's models and logs
+        if SPEED_DIR.is_dir():
             tar.add(SPEED_DIR, arcname=str(SPEED_DIR.relative_to(REPO)),
                     filter=lambda t: None if t.name.endswith(CHECKPOINT_FILE) else t)
         for folder in (camp.out, camp.results):
-            if folder is not None and (REPO / folder).is_dir():
-                for run in sorted((REPO / folder).iterdir()):
-                    if not a.only or a.only in run.name:
-                        name = run.relative_to(REPO) if REPO in run.resolve().parents else Path(folder.name, run.name)
-                        tar.add(run, arcname=str(name))
-    return {"command": cmd, "seconds": round(time.monotonic() - t0, 1), "stopped_at_deadline": stopped,
-            "rc": proc.returncode, "output_tail": text[-3000:], "status": status}
+            for run in runs:
+                d = (REPO / folder / run.id) if folder is not None else None
+                if d is None or not d.is_dir():
+                    continue
+                inside = REPO == d.resolve() or REPO in d.resolve().parents
+                name = d.resolve().relative_to(REPO) if inside else Path(folder.name, run.id)
+                tar.add(d, arcname=str(name))
+    return {"status": status}
 
 
-def curves_figure(out: Path) -> str | None:
-    """One figure of every training log written in this call (speed part and campaign slice)."""
+def curves_figure(a: argparse.Namespace, out: Path) -> str | None:
+    """One figure of the training logs this call wrote (the speed part's and the slice's runs); None without."""
     from trajkit.eval.curves import find_runs, plot_runs
 
-    folders = [p.parent for p in REPO.glob("out/campaign/*/*/model/train_log.jsonl")]
-    folders += [p.parent for p in REPO.glob("bench/campaigns/*/*/model/train_log.jsonl")]
-    folders += [p.parent for p in SPEED_DIR.glob("*/train_log.jsonl")]
-    fresh = [f for f in folders if (f / "train_log.jsonl").stat().st_mtime >= START_WALL]
+    camp, runs = slice_runs(a)
+    folders = [camp.model_dir(r) for r in runs] + sorted(SPEED_DIR.glob("*"))
+    fresh = [f for f in folders if (f / "train_log.jsonl").is_file()
+             and (f / "train_log.jsonl").stat().st_mtime >= START_WALL]
     if not fresh:
         return None
-    plot_runs(find_runs(fresh), out / "curves_gpu_train.png", title="gpu_train: learning curves of this call")
+    try:
+        plot_runs(find_runs(fresh), out / "curves_gpu_train.png", title="gpu_train: learning curves of this call")
+    except Exception as e:  # noqa: BLE001 - a figure must never cost the call its results
+        print(f"gpu_train: no curves figure ({e})", flush=True)
+        return None
     return "curves_gpu_train.png"
 
 
@@ -152,6 +185,8 @@ tarball, less their checkpoints)."""
 
 
 def main() -> int:
+    """Both parts under the budget; whatever happens in them (a failure, the hard timeout's SIGINT), the summary,
+    status and tarball are written."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--budget-s", type=float, default=480.0, help="the whole script's time (both parts)")
@@ -177,18 +212,29 @@ def main() -> int:
     t0 = time.monotonic()
     head = f"gpu_train: commit {source_commit()}; {device_name(a.device)}; budget {a.budget_s:.0f} s"
     print(head, flush=True)
-    results = speed(a, out, t0 + a.speed_share * a.budget_s)
-    sl = campaign_slice(a, out, t0 + a.budget_s) if a.campaign else None
-    fig = curves_figure(out)
-    (out / "gpu_train.json").write_text(json.dumps({"head": head, "args": vars(a), "speed": results,
-                                                    "campaign": sl, "figure": fig}, indent=2) + "\n")
-    md = [head, "", *[f"- {r['line']}" for r in results]]
-    if sl:
-        md += ["", f"campaign slice ({sl['seconds']:.0f} s, stopped at the deadline: {sl['stopped_at_deadline']}):",
-               "", sl["status"]]
-    (out / "gpu_train.md").write_text("\n".join(md) + "\n")
+    results: list[dict[str, Any]] = []
+    sl: dict[str, Any] | None = None
+    fig, rc = None, 0
+    try:
+        results = speed(a, t0 + a.speed_share * a.budget_s)
+        if a.campaign:
+            sl = run_slice(a, out, t0 + a.budget_s)
+    except KeyboardInterrupt:  # the hard timeout: keep what was done
+        print("gpu_train: interrupted; writing what was done", flush=True)
+        rc = 124
+    finally:
+        if a.campaign:
+            sl = {**(sl or {}), **bring_back(a, out)}
+            fig = curves_figure(a, out)
+        (out / "gpu_train.json").write_text(json.dumps({"head": head, "args": vars(a), "speed": results,
+                                                        "campaign": sl, "figure": fig}, indent=2) + "\n")
+        md = [head, "", *[f"- {r['line']}" for r in results]]
+        if sl:
+            md += ["", f"campaign slice ({sl.get('seconds', 0):.0f} s, stopped at the deadline: "
+                   f"{sl.get('stopped_at_deadline')}):", "", sl["status"]]
+        (out / "gpu_train.md").write_text("\n".join(md) + "\n")
     print(f"gpu_train: wrote {out} in {time.monotonic() - t0:.0f} s", flush=True)
-    return 0
+    return rc
 
 
 if __name__ == "__main__":

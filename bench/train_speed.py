@@ -68,13 +68,16 @@ def worktree(rev: str, where: Path) -> Path:
     return where
 
 
-def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, windows: int, epochs: int
-          ) -> dict[str, Any]:
-    """`trajkit train` with the code of `tree` in a fresh process; its log and wall time."""
+def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, windows: int, epochs: int,
+          timeout: float | None = None) -> dict[str, Any]:
+    """`trajkit train` with the code of `tree` in a fresh process (killed after `timeout` seconds:
+    subprocess.TimeoutExpired); its log and wall time. PYTHONPATH: `tree` first, then the caller's other entries
+    (e.g. a GPU machine's carried packages), this checkout's left out so that a baseline tree runs its own code."""
     if out.exists():
         shutil.rmtree(out)
     threads = a.threads if tree == REPO or a.threads_old is None else a.threads_old
-    keep = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != REPO]
+    keep = [str(Path(p).resolve()) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep)
+            if p and Path(p).resolve() != REPO]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), *keep]), "OMP_NUM_THREADS": str(threads),
            "MKL_NUM_THREADS": str(threads), "TQDM_DISABLE": "1"}
     # the zoo config of the tree's own commit: an editable install maps trajkit.zoo to this checkout's zoo/
@@ -83,7 +86,7 @@ def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, w
            "--pred", str(a.pred), "--epochs", str(epochs), "--max-train-windows", str(windows), "--seed", "0",
            "--out", str(out), *shlex.split(a.extra if tree == REPO else a.extra_old)]
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True)
+    r = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True, timeout=timeout)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise SystemExit(f"train failed ({tree}): {' '.join(cmd)}\n{r.stderr[-2000:]}")

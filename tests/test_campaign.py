@@ -235,12 +235,44 @@ def test_finished_runs_move_to_results_whole_and_a_run_left_unmoved_moves_next_t
     assert r.exit_code == 0 and "red@" not in r.output and "ctrv@synth_h8_f0_s0: fitted" in r.output
     assert (kept / "run.json").is_file() and not (tmp_path / "state" / red.id).exists()
     assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == sorted(x.id for x in camp.runs)
+    from trajkit.app.pretrained_pack import best_seeds
+
+    assert best_seeds(path) == {"red@synth_h8": kept}  # packaging reads finished runs where they are
+    r = CliRunner().invoke(main, ["campaign", "report", str(path), "--out", str(tmp_path / "report")])
+    assert r.exit_code == 0 and "2 of 2 runs finished" in r.output, r.output
+    assert "finished runs in" in (tmp_path / "report" / "results.md").read_text()
 
 
-def test_results_cannot_be_the_state_folder(tmp_path, table):
-    path = _campaign(tmp_path, table, extra=f'results = "{tmp_path / "state"}"')
+def test_a_finished_copy_is_never_replaced_and_stale_staging_is_removed(tmp_path, table):
+    """A runner killed while removing a moved run's source (run.json left, weights gone) must not replace the
+    complete copy in `results`; a half-staged move (core.io.atomic_dir's .RUN.xxxx holder) is removed at start;
+    a grid cannot set the device (the runner does), and a lock written on another machine is not a live runner."""
+    path = _campaign(tmp_path, table, models='["ctrv"]', extra=f'results = "{tmp_path / "kept"}"')
+    assert CliRunner().invoke(main, ["campaign", "run", str(path)]).exit_code == 0
+    camp = cp.load_campaign(path)
+    (run,) = camp.runs
+    kept = tmp_path / "kept" / run.id
+    before = sorted(p.relative_to(kept) for p in kept.rglob("*"))
+    half = tmp_path / "state" / run.id
+    half.mkdir(parents=True)
+    shutil.copy(kept / "run.json", half / "run.json")  # what a half-removed source can look like
+    (tmp_path / "kept" / f".{run.id}.x1y2").mkdir()
+    (tmp_path / "kept" / f".{run.id}.x1y2" / "junk").write_text("partial")
+    assert CliRunner().invoke(main, ["campaign", "run", str(path)]).exit_code == 0
+    assert sorted(p.relative_to(kept) for p in kept.rglob("*")) == before and not half.exists()
+    assert [p.name for p in (tmp_path / "kept").iterdir()] == [run.id]
+    path.write_text(path.read_text().replace("train = { ", 'train = { device = "cpu", '))
     r = CliRunner().invoke(main, ["campaign", "status", str(path)])
-    assert r.exit_code == 2 and "give finished runs their own folder" in r.output
+    assert r.exit_code == 2 and "campaign run --device" in r.output
+    (tmp_path / "state" / cp.LOCK_FILE).write_text(json.dumps({"pid": os.getpid(), "host": "elsewhere", "run": "x"}))
+    assert cp.runner_lock(tmp_path / "state") is None
+
+
+@pytest.mark.parametrize("results", ["state", "state/kept", "."])
+def test_results_cannot_overlap_the_state_folder(tmp_path, table, results):
+    path = _campaign(tmp_path, table, extra=f'results = "{(tmp_path / results).resolve()}"')
+    r = CliRunner().invoke(main, ["campaign", "status", str(path)])
+    assert r.exit_code == 2 and "give finished runs a folder of their own" in r.output
 
 
 def test_the_runner_says_how_runs_use_the_machine_and_records_it(tmp_path, table):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -39,3 +40,18 @@ def test_gpu_train_dry_run_brings_back_the_campaign_slice(tmp_path):
         assert "kept/ctrv@synth_h8_f0_s0/run.json" in tar.getnames()
     summary = json.loads((out / "gpu_train.json").read_text())
     assert summary["campaign"]["rc"] == 0 and not summary["campaign"]["stopped_at_deadline"]
+
+
+def test_a_checkout_runs_without_being_installed(tmp_path):
+    """A GPU machine's own python runs the checkout from PYTHONPATH alone (no editable install): the zoo and the
+    pipelines are then read from the repository's top-level folders."""
+    import site
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), *site.getsitepackages()])}
+    r = subprocess.run([sys.executable, "-S", "-c", "from trajkit.models import registry; "
+                        "from trajkit.core import resources; print(resources.folder('zoo')); "
+                        "registry.load_config('rrnn_vel'); print(resources.available('pipelines')[:1])"],
+                       capture_output=True, text=True, env=env, cwd=str(tmp_path), timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    folder, first = r.stdout.splitlines()
+    assert folder == str(REPO / "zoo") and first == "['arath']"

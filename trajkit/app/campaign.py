@@ -26,6 +26,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -128,7 +129,7 @@ class Campaign:
         return self.run_dir(run) / MODEL_DIR
 
 
-_RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_dir", "resume"}
+_RESERVED_TRAIN = {"epochs", "patience", "plateau", "min_steps", "seed", "out_dir", "resume", "device"}
 
 
 def load_campaign(path: str | Path) -> Campaign:
@@ -141,9 +142,11 @@ def load_campaign(path: str | Path) -> Campaign:
     cfg = parse(CampaignConfig, raw.get("campaign"), str(path), "campaign")
     if cfg.max_epochs < 1 or cfg.min_steps < 0 or not 0 < cfg.plateau < 1 or cfg.k < 0:
         raise TrajkitError(f"{path}: [campaign] needs max_epochs >= 1, min_steps >= 0, 0 < plateau < 1, k >= 0")
-    if cfg.results and Path(cfg.results).resolve() == Path(cfg.out).resolve():
-        raise TrajkitError(f"{path}: [campaign] results = {cfg.results!r} is `out`: give finished runs their own "
-                           "folder, or leave results out")
+    if cfg.results:
+        res, out = Path(cfg.results).resolve(), Path(cfg.out).resolve()
+        if res == out or out in res.parents or res in out.parents:
+            raise TrajkitError(f"{path}: [campaign] results = {cfg.results!r} and out = {cfg.out!r} overlap: give "
+                               "finished runs a folder of their own, or leave results out")
     grids = raw.get("grid") or []
     if not grids:
         raise TrajkitError(f"{path}: no [[grid]] table: a campaign needs at least one run")
@@ -183,7 +186,8 @@ def _grid_runs(g: Grid, where: str) -> list[Run]:
         raise TrajkitError(f"{where}: folds {g.folds}: only fold 0 (each table's own test fold) is supported")
     clash = _RESERVED_TRAIN & set(g.train)
     if clash:
-        raise TrajkitError(f"{where}: train key(s) {', '.join(sorted(clash))} are set by the campaign itself")
+        raise TrajkitError(f"{where}: train key(s) {', '.join(sorted(clash))} are set by the campaign itself"
+                           + (" (the device: `campaign run --device`)" if "device" in clash else ""))
     TrainConfig.from_dict(dict(g.train), source=where, section="train")  # typed check of the overrides
     if g.train.get("select") == "val_loss":
         raise TrajkitError(f"{where}: train.select = \"val_loss\": a campaign keeps and stops by a roll-out metric, "
@@ -206,8 +210,10 @@ def runner_lock(out: Path) -> dict[str, Any] | None:
     in progress from a stopped one."""
     try:
         lock = json.loads((out / LOCK_FILE).read_text())
+        if lock.get("host", socket.gethostname()) != socket.gethostname():
+            return None  # another machine's (a state folder carried here): no runner of this machine
         os.kill(int(lock["pid"]), 0)
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
     return lock
 
@@ -234,7 +240,8 @@ def _take_lock(out: Path) -> None:
 
 def _lock_text(run_id: str | None) -> str:
     """The lock's content: this process, the run it trains (None before the first) and since when."""
-    return json.dumps({"pid": os.getpid(), "run": run_id, "since": datetime.now(UTC).isoformat()})
+    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "run": run_id,
+                       "since": datetime.now(UTC).isoformat()})
 
 
 def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
@@ -251,8 +258,16 @@ def run_state(camp: Campaign, run: Run, lock: dict[str, Any] | None) -> str:
 
 def run_record(camp: Campaign, run: Run) -> dict[str, Any] | None:
     """The run's RUN/run.json record (written by train_and_score), or None before it is done."""
-    path = camp.run_dir(run) / RUN_FILE
-    return read_json_object(path, "the run's record") if path.is_file() else None
+    for _ in range(2):  # a runner may move the run to `results` between the look and the read: look again
+        path = camp.run_dir(run) / RUN_FILE
+        if not path.is_file():
+            return None
+        try:
+            return read_json_object(path, "the run's record")
+        except TrajkitError:
+            if path.is_file():
+                raise
+    return None
 
 
 def _log(camp: Campaign, run: Run) -> list[dict[str, Any]]:
@@ -332,8 +347,13 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
     resources = resources_for(device, workers)
     camp = load_campaign(path)
     out = ensure_writable_dir(camp.out)
+    if camp.results is not None:
+        ensure_writable_dir(camp.results)  # now, not after hours of training
     _take_lock(out)
     try:
+        if camp.results is not None:  # a move that a killed runner left half-staged: never a finished run
+            for stale in camp.results.glob(".*@*"):  # core.io.atomic_dir's holder: .RUN.xxxx
+                shutil.rmtree(stale, ignore_errors=True)
         for r in camp.runs:  # a run finished but not yet moved (a runner ended between the two): move it now
             publish(camp, r)
         todo = [r for r in camp.runs if run_state(camp, r, None) != "done" and (only is None or only in r.id)]
@@ -341,6 +361,8 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
             todo = todo[:max_runs]
         lines = []
         for run in todo:
+            if run_state(camp, run, None) == "done":  # finished meanwhile (e.g. unpacked from a GPU machine's slice)
+                continue
             if not Path(run.data).exists():  # a table not built yet: the other runs go on
                 lines.append(f"{run.id}: skipped: no table at {run.data} (how to build it: {camp.path})")
                 continue
@@ -381,9 +403,9 @@ def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None =
     res = resources or resources_for()
     device = res["device"]
     train = {**dict(run.train), **{k: v for k, v in res.items() if k != "device"}}
-    c, d = camp.config, camp.out / run.id
+    c, d = camp.config, camp.out / run.id  # a run trains and is scored in `out`, then moves (publish)
     spec = spec_for_horizon(run.horizon)
-    model_dir = camp.model_dir(run)
+    model_dir = d / MODEL_DIR
     t0 = time.perf_counter()
     if not (model_dir / "model.json").is_file() or (model_dir / CHECKPOINT_FILE).is_file():
         train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed, device=device,
@@ -426,8 +448,10 @@ def publish(camp: Campaign, run: Run) -> None:
     src = camp.out / run.id
     if camp.results is None or not (src / RUN_FILE).is_file():
         return
-    with atomic_dir(camp.results / run.id) as stage:
-        shutil.copytree(src, stage, ignore=shutil.ignore_patterns(CHECKPOINT_FILE, FAILED_FILE))
+    if not (camp.results / run.id / RUN_FILE).is_file():  # a finished copy there already wins: never replaced
+        with atomic_dir(camp.results / run.id) as stage:
+            shutil.copytree(src, stage, ignore=shutil.ignore_patterns(CHECKPOINT_FILE, FAILED_FILE))
+    (src / RUN_FILE).unlink()  # first: a source half removed is never taken for a finished run
     shutil.rmtree(src)
 
 

@@ -1,7 +1,8 @@
 """The configs shipped inside the package: `zoo/` (model configs and cards) and `pipelines/` (dataset specs), kept
 at the top of the repository for people to read and installed as the packages `trajkit.zoo` and `trajkit.pipelines`
 (pyproject's package-dir mapping), so an installed trajkit reads the same files as a checkout. Found through
-importlib.resources; a missing one is an error, never a silent default."""
+importlib.resources; a checkout run without installing (PYTHONPATH=repo, as on a GPU machine's own python) reads
+the folders at the top of the repository. A missing one is an error, never a silent default."""
 
 from __future__ import annotations
 
@@ -15,13 +16,16 @@ KINDS = {"zoo": "trajkit.zoo", "pipelines": "trajkit.pipelines"}
 
 
 def folder(kind: str) -> Path:
-    """The installed folder of `kind` ("zoo" or "pipelines"); an error when the package data is not installed."""
+    """The installed folder of `kind` ("zoo" or "pipelines"), else the checkout's own (a trajkit imported from a
+    repository that was not installed); an error when neither is there."""
     try:
-        root = importlib.resources.files(KINDS[kind])
+        return Path(str(importlib.resources.files(KINDS[kind])))
     except ModuleNotFoundError:
+        checkout = Path(__file__).resolve().parents[2] / kind  # trajkit/core/resources.py -> the repository root
+        if (checkout / "__init__.py").is_file():
+            return checkout
         raise TrajkitError(f"the packaged {kind}/ folder ({KINDS[kind]}) is not installed; "
                            "reinstall trajkit (pip install .)") from None
-    return Path(str(root))
 
 
 def available(kind: str, suffix: str = ".toml") -> list[str]:
