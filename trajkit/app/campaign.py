@@ -406,6 +406,7 @@ def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None =
     c, d = camp.config, camp.out / run.id  # a run trains and is scored in `out`, then moves (publish)
     spec = spec_for_horizon(run.horizon)
     model_dir = d / MODEL_DIR
+    commit = source_commit()  # the code this runner trains with (a resumed run: its last runner's)
     t0 = time.perf_counter()
     if not (model_dir / "model.json").is_file() or (model_dir / CHECKPOINT_FILE).is_file():
         train_named(run.model, run.data, spec.obs_len, spec.pred_len, model_dir, seed=run.seed, device=device,
@@ -436,7 +437,7 @@ def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None =
            "select": best.get("select"), "best_epoch": best.get("epoch"),
            "best_select_value": best.get(best.get("select") or "val_loss") if best else None,
            "rule": {"max_epochs": c.max_epochs, "min_steps": c.min_steps, "plateau": c.plateau},
-           "test": overall, "commit": source_commit(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
+           "test": overall, "commit": commit, "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     write_text_atomic(d / RUN_FILE, json.dumps(rec, indent=2) + "\n")
     publish(camp, run)
     return rec
