@@ -66,7 +66,6 @@ def speed(a: argparse.Namespace, deadline: float) -> list[dict[str, Any]]:
     jobs = [(ds, m, p, a.windows, a.epochs) for ds, p in named_tables(a.data) for m in models]
     if a.dut:
         jobs.append(("dut", "rrnn_vel", a.dut, a.dut_windows, 1))
-    a.extra = f"--device {a.device}"
     results = []
     for ds, model, path, windows, epochs in jobs:
         left = deadline - time.monotonic()
@@ -135,7 +134,7 @@ def slice_runs(a: argparse.Namespace) -> tuple[Any, list[Any]]:
     return camp, [r for r in camp.runs if not a.only or a.only in r.id]
 
 
-def bring_back(a: argparse.Namespace, out: Path) -> dict[str, Any]:
+def bring_back(a: argparse.Namespace, out: Path, camp: Any, runs: list[Any]) -> dict[str, Any]:
     """The slice's status (OUT/campaign_status.md), and its runs' folders, in `out` and in `results`, with part
     1's models and logs (less their checkpoints), in OUT/campaign_slice.tar.gz: names relative to the repo root,
     where `tar xzf` puts them back (a folder outside the repo: its own last two names)."""
@@ -144,7 +143,6 @@ def bring_back(a: argparse.Namespace, out: Path) -> dict[str, Any]:
     status = subprocess.run([sys.executable, "-m", "trajkit", "campaign", "status", a.campaign], cwd=str(REPO),
                             capture_output=True, text=True).stdout
     (out / "campaign_status.md").write_text(status)
-    camp, runs = slice_runs(a)
     with tarfile.open(out / "campaign_slice.tar.gz", "w:gz") as tar:
         if SPEED_DIR.is_dir():
             tar.add(SPEED_DIR, arcname=str(SPEED_DIR.relative_to(REPO)),
@@ -160,11 +158,10 @@ def bring_back(a: argparse.Namespace, out: Path) -> dict[str, Any]:
     return {"status": status}
 
 
-def curves_figure(a: argparse.Namespace, out: Path) -> str | None:
+def curves_figure(out: Path, camp: Any, runs: list[Any]) -> str | None:
     """One figure of the training logs this call wrote (the speed part's and the slice's runs); None without."""
     from trajkit.eval.curves import find_runs, plot_runs
 
-    camp, runs = slice_runs(a)
     folders = [camp.model_dir(r) for r in runs] + sorted(SPEED_DIR.glob("*"))
     fresh = [f for f in folders if (f / "train_log.jsonl").is_file()
              and (f / "train_log.jsonl").stat().st_mtime >= START_WALL]
@@ -207,6 +204,7 @@ def main() -> int:
     ap.add_argument("--out", default=os.environ.get("OUT") or "out/gpu_train")
     a = ap.parse_args()
     a.threads_old, a.extra_old = None, ""  # train_speed.train's baseline options (no baseline here)
+    a.extra = f"--device {a.device}"  # train_speed.train's options for this checkout
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -224,8 +222,9 @@ def main() -> int:
         rc = 124
     finally:
         if a.campaign:
-            sl = {**(sl or {}), **bring_back(a, out)}
-            fig = curves_figure(a, out)
+            camp, runs = slice_runs(a)
+            sl = {**(sl or {}), **bring_back(a, out, camp, runs)}
+            fig = curves_figure(out, camp, runs)
         (out / "gpu_train.json").write_text(json.dumps({"head": head, "args": vars(a), "speed": results,
                                                         "campaign": sl, "figure": fig}, indent=2) + "\n")
         md = [head, "", *[f"- {r['line']}" for r in results]]

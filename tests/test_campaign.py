@@ -291,7 +291,7 @@ def test_the_runner_says_how_runs_use_the_machine_and_records_it(tmp_path, table
 
 
 def test_a_gpu_runner_trains_each_run_in_one_process(monkeypatch):
-    monkeypatch.setattr("trajkit.models.device.check_device", lambda d: d)  # as on a machine with a GPU
+    monkeypatch.setattr("trajkit.models.device.check_device", torch.device)  # as on a machine with a GPU
     assert cp.resources_for("cuda") == {"device": "cuda", "workers": 1}
     assert cp.resources_for("cuda:0", 1) == {"device": "cuda:0", "workers": 1}
     with pytest.raises(TrajkitError, match="one process"):

@@ -114,6 +114,11 @@ class Campaign:
         return Path(self.config.out)
 
     @property
+    def where(self) -> str:
+        """Where its runs live, in words: 'state in OUT[, finished runs in RESULTS]' (status and report heads)."""
+        return f"state in {self.out}" + (f", finished runs in {self.results}" if self.results else "")
+
+    @property
     def results(self) -> Path | None:
         """The folder finished runs move to (CampaignConfig.results), or None: they stay in `out`."""
         return Path(self.config.results) if self.config.results else None
@@ -327,8 +332,7 @@ def status(path: str | Path) -> str:
     left = len(camp.runs) - counts["done"]
     eta = ("unknown (no run has trained yet)" if left and unknown == left else
            f"{left_s / 3600:.1f} h" + (f" (+{unknown} run(s) not yet estimable)" if unknown else ""))
-    head = (f"campaign {camp.config.name} ({camp.path}; state in {camp.out}"
-            + (f", finished runs in {camp.results}" if camp.results else "") + f"): {counts['done']} done, "
+    head = (f"campaign {camp.config.name} ({camp.path}; {camp.where}): {counts['done']} done, "
             f"{counts['running']} running, {counts['stopped'] + counts['left'] + counts['failed']} left "
             f"({counts['stopped']} resumable, {counts['failed']} failed: RUN/{FAILED_FILE}); estimated time left "
             f"{eta}\n\n")
@@ -386,13 +390,13 @@ def run_campaign(path: str | Path, max_runs: int | None = None, only: str | None
 def resources_for(device: str = "cpu", workers: int | None = None) -> dict[str, Any]:
     """The runner's overrides of how a run uses the machine: the device, and the workers in place of the grids'
     (one process on a GPU: data-parallel workers are CPU processes)."""
-    from trajkit.models.device import check_device, parse_device
+    from trajkit.models.device import check_device
 
-    check_device(device)
-    gpu = parse_device(device).type != "cpu"
-    if gpu and workers not in (None, 1):
-        raise TrajkitError(f"--workers {workers} with --device {device}: a GPU run trains in one process")
-    return {"device": device, **({"workers": 1} if gpu else {} if workers is None else {"workers": workers})}
+    if check_device(device).type != "cpu":
+        if workers not in (None, 1):
+            raise TrajkitError(f"--workers {workers} with --device {device}: a GPU run trains in one process")
+        workers = 1
+    return {"device": device} | ({} if workers is None else {"workers": workers})
 
 
 def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -400,9 +404,9 @@ def train_and_score(camp: Campaign, run: Run, resources: dict[str, Any] | None =
     write RUN/run.json last; `resources` (resources_for) say how it uses the machine. Returns the record."""
     from trajkit.app import evaluate_named, train_named
 
-    res = resources or resources_for()
-    device = res["device"]
-    train = {**dict(run.train), **{k: v for k, v in res.items() if k != "device"}}
+    res = dict(resources or resources_for())
+    device = res.pop("device")
+    train = {**dict(run.train), **res}  # the runner's workers over the grid's
     c, d = camp.config, camp.out / run.id  # a run trains and is scored in `out`, then moves (publish)
     spec = spec_for_horizon(run.horizon)
     model_dir = d / MODEL_DIR

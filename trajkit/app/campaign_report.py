@@ -118,9 +118,7 @@ def results(camp: Campaign, states: dict[str, str], finished: list[tuple[Run, di
     counts = Counter(states.values())
     left = left_line(camp, counts)
     md = [f"# Campaign {camp.config.name}: results\n",
-          f"Campaign file {camp.path}, state in {camp.out}"
-          + (f", finished runs in {camp.results}" if camp.results else "")
-          + f": {len(finished)} of {len(camp.runs)} runs finished"
+          f"Campaign file {camp.path}, {camp.where}: {len(finished)} of {len(camp.runs)} runs finished"
           + ("" if finished else f" ({NONE_FINISHED})") + f". {left}\n",
           f"Test split, metres: ADE/FDE the paper protocol (a generative model's mean over k = {camp.config.k} "
           "sampled roll-outs, a deterministic model's one prediction), fb the roll-out that feeds back the means, "

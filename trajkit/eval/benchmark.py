@@ -153,12 +153,11 @@ def cache_key(name: str, model_cfg: dict[str, Any], train_cfg: dict[str, Any], s
 
 
 def _train_or_load(name: str, fold: protocols.Fold, cfg: BenchConfig, cache: Path,
-                   shipped: dict[str, TrajectoryModel] | None = None) -> tuple[TrajectoryModel, dict[str, Any]]:
+                   shipped: dict[str, TrajectoryModel]) -> tuple[TrajectoryModel, dict[str, Any]]:
     """The trained model of `name` for this fold: from the cache when its key matches, else trained and cached; a
     pretrained name (`model@tag`) is loaded as shipped, once per bench (`shipped` keeps it for the next folds)."""
     splits = fold.splits
     if "@" in name:
-        shipped = {} if shipped is None else shipped
         t0 = time.perf_counter()
         if name not in shipped:
             shipped[name] = pretrained.load(name)
