@@ -296,3 +296,17 @@ def test_a_gpu_runner_trains_each_run_in_one_process(monkeypatch):
     assert cp.resources_for("cuda:0", 1) == {"device": "cuda:0", "workers": 1}
     with pytest.raises(TrajkitError, match="one process"):
         cp.resources_for("cuda", 2)
+
+
+def test_time_left_comes_from_the_same_model_and_dataset_never_from_another_dataset():
+    """A DUT run costs tens of CITR runs: status must not project one dataset's pace onto another."""
+    from types import SimpleNamespace
+
+    camp = SimpleNamespace(config=SimpleNamespace(max_epochs=100, min_steps=1000))
+    dut = SimpleNamespace(model="rrnn_vel", dataset="dut", horizon=12)
+    citr_done = [{"model": "rrnn_vel", "dataset": "citr", "horizon": 12, "wall_s": 1800.0}]
+    assert cp._estimate(camp, dut, [], citr_done) is None  # nothing known about DUT yet
+    own = [{"steps": 100, "train_s": 500.0, "val_s": 50.0, "rollout_s": 50.0}] * 2  # 600 s an epoch
+    assert cp._estimate(camp, dut, own, citr_done) == 13 * 600.0  # 15 epochs for 1.5 x min_steps, 2 done
+    dut_done = citr_done + [{"model": "rrnn_vel", "dataset": "dut", "horizon": 20, "wall_s": 36000.0}]
+    assert cp._estimate(camp, dut, own, dut_done) == 36000.0 - 1200.0  # another horizon of the same table

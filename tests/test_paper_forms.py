@@ -205,9 +205,17 @@ def test_learning_curves_command(tmp_path):
     assert r.exit_code == 0, r.output
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # logs from before roll-out validation: kept by the validation loss, no roll-out figures
-    assert "| red-o12p8 | 3 | val_loss | 2 | 2.000 | 2.500 | 2.000 | – / – | validation stopped improving |" in r.output
+    assert "| red-o12p8 | 3 | val_loss | 2 | 2.000 | 2.500 | 2.000 | – / – | no better in the last 1 epoch |" \
+        in r.output
     assert "| slstm-o12p8 | 3 | val_loss | 3 | 1.000 | 1.000 | 1.000 | – / – | not yet: best at the last epoch |" \
         in r.output
+    from trajkit.eval.curves import Run, summary_markdown
+
+    stopped = [{"epoch": i + 1, "train_loss": 1.0, "val_loss": v, "converged": i == 3}
+               for i, v in enumerate([3, 1, 2, 2])]
+    assert "| converged (plateau rule) |" in summary_markdown([Run("rule", stopped)])  # the campaign's stop
+    going = [dict(e, converged=False) for e in stopped]  # a run still going, or stopped by hand
+    assert "| no better in the last 2 epochs |" in summary_markdown([Run("going", going)])
     (cache / "red-o12p8-0123456789abcdef" / "train_log.jsonl").write_text('{"epoch": 1}\n')
     r = CliRunner().invoke(main, ["curves", str(cache), "--out", str(tmp_path / "d.png")])
     assert r.exit_code == 2 and "train_log.jsonl:1: not a training-log line" in r.output

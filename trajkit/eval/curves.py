@@ -106,6 +106,17 @@ def _fmt(v: Any) -> str:
     return f"{float(v):.3f}" if isinstance(v, int | float) else "–"
 
 
+def _convergence(r: Run) -> str:
+    """Whether a run converged: stopped by the plateau rule (`converged` logged), still improving, or, for a run
+    that is still going or was stopped by other means, how long its kept epoch has stood."""
+    if any(e.get("converged") for e in r.epochs):
+        return "converged (plateau rule)"
+    if r.still_improving:
+        return "not yet: best at the last epoch"
+    since = r.epochs[-1]["epoch"] - r.best["epoch"]
+    return f"no better in the last {since} epoch{'s' * (since != 1)}"
+
+
 def summary_markdown(runs: list[Run]) -> str:
     """One row per run: epochs, the metric it kept its checkpoint by, the kept epoch and its value, the last
     epoch's value, the kept epoch's validation loss and roll-out ADE / FDE, and whether it converged."""
@@ -114,7 +125,7 @@ def summary_markdown(runs: list[Run]) -> str:
         b, sel = r.best, r.select
         rows.append([r.label, len(r.epochs), sel, b["epoch"], _fmt(b.get(sel)), _fmt(r.epochs[-1].get(sel)),
                      _fmt(b["val_loss"]), f"{_fmt(b.get('rollout_ade'))} / {_fmt(b.get('rollout_fde'))}",
-                     "not yet: best at the last epoch" if r.still_improving else "validation stopped improving"])
+                     _convergence(r)])
     return markdown.table(["run", "epochs", "kept by", "kept epoch", "kept value", "last value", "val loss (kept)",
                            "roll-out ADE / FDE m (kept)", "converged?"], rows,
                           align=["---", "---:", "---", "---:", "---:", "---:", "---:", "---:", "---"], fmt=str)
