@@ -7,8 +7,8 @@ thread unless --threads says otherwise. From each run's train_log.jsonl:
 
 - time to baseline quality: the baseline's best validation loss L0 (teacher-forced: the loss both commits compute
   the same way), the training seconds (the epochs' `train_s`, summed; validation passes left out of both, since the
-  new code also rolls the model out every epoch) until each run first reaches L0; ratio = old / new. A run that never
-  reaches L0 prints "not reached" and its best loss.
+  new code also rolls the model out every epoch) until each run first reaches L0 (to one part in 10^6); ratio =
+  old / new. A run that never reaches L0 prints "not reached" and its best loss.
 - the validation loss at equal epochs (the last), new against old (the issue: within 2 %);
 - windows per second of the training passes, both.
 
@@ -94,12 +94,17 @@ def train(tree: Path, model: str, data: str, a: argparse.Namespace, out: Path, w
     return {"log": log, "wall_s": wall}
 
 
+REACHED_RTOL = 1e-6
+"""Relative slack of "reached": two runs of one computation summed in another order (two workers against one
+process) end a few parts in 10^7 apart, which is not a loss of quality."""
+
+
 def time_to(log: list[dict[str, Any]], target: float) -> float | None:
-    """Training seconds until the validation loss first reaches `target` (None: never)."""
+    """Training seconds until the validation loss first reaches `target` within REACHED_RTOL (None: never)."""
     spent = 0.0
     for h in log:
         spent += float(h["train_s"])
-        if h["val_loss"] <= target:
+        if h["val_loss"] <= target + abs(target) * REACHED_RTOL:
             return spent
     return None
 

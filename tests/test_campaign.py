@@ -306,6 +306,8 @@ def test_time_left_comes_from_the_same_model_and_dataset_never_from_another_data
     dut = SimpleNamespace(model="rrnn_vel", dataset="dut", horizon=12)
     citr_done = [{"model": "rrnn_vel", "dataset": "citr", "horizon": 12, "wall_s": 1800.0}]
     assert cp._estimate(camp, dut, [], citr_done) is None  # nothing known about DUT yet
+    ctrv_done = [{"model": "ctrv", "dataset": "dut", "horizon": 12, "wall_s": 5.0}]
+    assert cp._estimate(camp, dut, [], ctrv_done) is None  # another model's pace on the table is no guide either
     own = [{"steps": 100, "train_s": 500.0, "val_s": 50.0, "rollout_s": 50.0}] * 2  # 600 s an epoch
     assert cp._estimate(camp, dut, own, citr_done) == 13 * 600.0  # 15 epochs for 1.5 x min_steps, 2 done
     dut_done = citr_done + [{"model": "rrnn_vel", "dataset": "dut", "horizon": 20, "wall_s": 36000.0}]

@@ -216,6 +216,10 @@ def test_learning_curves_command(tmp_path):
     assert "| converged (plateau rule) |" in summary_markdown([Run("rule", stopped)])  # the campaign's stop
     going = [dict(e, converged=False) for e in stopped]  # a run still going, or stopped by hand
     assert "| no better in the last 2 epochs |" in summary_markdown([Run("going", going)])
+    resumed = stopped + [dict(stopped[-1], epoch=5, converged=False)]  # resumed under a looser rule: going on
+    assert "| no better in the last 3 epochs |" in summary_markdown([Run("resumed", resumed)])
+    nan = [dict(e, val_loss=float("nan"), converged=False) for e in stopped]
+    assert "| no finite val_loss: no epoch kept |" in summary_markdown([Run("diverged", nan)])
     (cache / "red-o12p8-0123456789abcdef" / "train_log.jsonl").write_text('{"epoch": 1}\n')
     r = CliRunner().invoke(main, ["curves", str(cache), "--out", str(tmp_path / "d.png")])
     assert r.exit_code == 2 and "train_log.jsonl:1: not a training-log line" in r.output

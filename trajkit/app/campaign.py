@@ -295,7 +295,7 @@ def _wall(history: list[dict[str, Any]]) -> float:
 def _estimate(camp: Campaign, run: Run, hist: list[dict[str, Any]], done: list[dict[str, Any]]) -> float | None:
     """Seconds left for `run`: the mean wall time of finished runs of its model on its dataset (at its horizon if
     any), less what it has trained; else its own epochs' pace projected to min_steps (half as much again, for the
-    plateau to show); None when nothing is known. Another dataset's pace is no guide: a DUT window costs about 30
+    plateau to show); None when nothing is known. Another dataset's pace is no guide: a DUT window costs about 45
     CITR windows (docs/training.md)."""
     for same in (("model", "dataset", "horizon"), ("model", "dataset")):
         walls = [r["wall_s"] for r in done if all(r[k] == getattr(run, k) for k in same)]

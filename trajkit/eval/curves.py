@@ -6,6 +6,7 @@ summary, so that a reader sees which epoch was kept, by which metric, and whethe
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,8 +110,10 @@ def _fmt(v: Any) -> str:
 def _convergence(r: Run) -> str:
     """Whether a run converged: stopped by the plateau rule (`converged` logged), still improving, or, for a run
     that is still going or was stopped by other means, how long its kept epoch has stood."""
-    if any(e.get("converged") for e in r.epochs):
+    if r.epochs[-1].get("converged"):  # the last epoch's: a run resumed under another rule may have gone on
         return "converged (plateau rule)"
+    if not any(math.isfinite(value(e, r.select)) for e in r.epochs):
+        return f"no finite {r.select}: no epoch kept"
     if r.still_improving:
         return "not yet: best at the last epoch"
     since = r.epochs[-1]["epoch"] - r.best["epoch"]
