@@ -112,7 +112,7 @@ def _convergence(r: Run) -> str:
     that is still going or was stopped by other means, how long its kept epoch has stood."""
     if r.epochs[-1].get("converged"):  # the last epoch's: a run resumed under another rule may have gone on
         return "converged (plateau rule)"
-    if not any(math.isfinite(value(e, r.select)) for e in r.epochs):
+    if not math.isfinite(value(r.best, r.select)):  # the lowest is not finite: none is
         return f"no finite {r.select}: no epoch kept"
     if r.still_improving:
         return "not yet: best at the last epoch"
